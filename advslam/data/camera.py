@@ -1,0 +1,73 @@
+"""Pinhole cameras of the TUM RGB-D benchmark (Freiburg 1/2/3 Kinects)."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from advslam.errors import DataError
+
+#: Depth PNGs store 5000 units per metre in every TUM sequence.
+TUM_DEPTH_FACTOR = 5000.0
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Intrinsics and radial-tangential distortion (OpenCV order k1 k2 p1 p2 k3)."""
+
+    name: str
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int = 640
+    height: int = 480
+    dist: tuple[float, float, float, float, float] = field(default=(0.0, 0.0, 0.0, 0.0, 0.0))
+    depth_factor: float = TUM_DEPTH_FACTOR
+
+    @property
+    def K(self) -> np.ndarray:  # noqa: N802 - the conventional name
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def dist_coeffs(self) -> np.ndarray:
+        return np.asarray(self.dist, dtype=np.float64)
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy,
+                "width": self.width, "height": self.height, "dist": list(self.dist),
+                "depth_factor": self.depth_factor}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Camera":
+        d = dict(d)
+        d["dist"] = tuple(d.get("dist", (0.0,) * 5))
+        return cls(**d)
+
+
+# Calibrations published on the TUM RGB-D "file formats" page (RGB camera of each Kinect).
+CAMERAS: dict[str, Camera] = {
+    "freiburg1": Camera("freiburg1", 517.3, 516.5, 318.6, 255.3,
+                        dist=(0.2624, -0.9531, -0.0054, 0.0026, 1.1633)),
+    "freiburg2": Camera("freiburg2", 520.9, 521.0, 325.1, 249.7,
+                        dist=(0.2312, -0.7849, -0.0033, -0.0001, 0.9172)),
+    "freiburg3": Camera("freiburg3", 535.4, 539.2, 320.1, 247.6),
+    # The ROS default calibration, which TUM recommends when no other is known.
+    "default": Camera("default", 525.0, 525.0, 319.5, 239.5),
+}
+
+_FREIBURG_RE = re.compile(r"freiburg([123])|fr([123])[_\-]")
+
+
+def camera_for(name_or_dir: str) -> Camera:
+    """The camera named ``freiburg1|2|3|default``, or the one a TUM directory name implies."""
+    if name_or_dir in CAMERAS:
+        return CAMERAS[name_or_dir]
+    m = _FREIBURG_RE.search(str(name_or_dir).lower())
+    if m:
+        return CAMERAS["freiburg" + (m.group(1) or m.group(2))]
+    raise DataError(
+        f"cannot tell the camera from {name_or_dir!r}: name one of {sorted(CAMERAS)} explicitly "
+        "(or write camera.json into the sequence directory)")
