@@ -1,0 +1,1 @@
+"""Black-box perturbations: surrogates, attacks, the perturbation bank and attack schedules."""

@@ -1,0 +1,1 @@
+"""Object detectors for the spatially-adaptive attack."""

@@ -1,0 +1,1 @@
+"""The attacked system: CNN-feature RGB-D SLAM."""
