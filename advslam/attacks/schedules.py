@@ -1,0 +1,247 @@
+"""Attack schedules: decide online, frame by frame, whether (and where) the attacker perturbs a frame.
+
+The attacker sees each clean frame before SLAM does (:meth:`Schedule.decide`) and, for the time-adaptive
+schedule, how long SLAM took on the frames it already processed (:meth:`Schedule.observe`). Schedules of
+the study:
+
+- ``all``: every frame (All-frames).
+- ``rate``: every n-th frame, F = 1/n in {1, 1/2, ..., 1/7} (Frame-rate), offset by ``phase``.
+- ``time``: frame i when SLAM's processing time of frame i-1 exceeded the average of its processing times
+  of the frames before (Time-Adaptive). ``signal="work"`` uses the SLAM log's deterministic work count
+  instead of wall-clock seconds, so that a run can be reproduced exactly.
+- ``spatial``: only the pixels inside the boxes an object detector finds on the clean frame
+  (Spatially-Adaptive); frames without boxes are not attacked.
+
+Every schedule records the frames it attacked in ``schedule.attacked`` for the run log.
+"""
+
+from __future__ import annotations
+
+import bisect
+import logging
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from fractions import Fraction
+from typing import Any
+
+import numpy as np
+
+from advslam.errors import ConfigError
+
+logger = logging.getLogger(__name__)
+
+SCHEDULES = ("all", "rate", "time", "spatial")
+SIGNALS = ("wall", "work")
+#: How far F may be from 1/n and still count as 1/n (F = 0.333 is 1/3; F = 0.4 is rejected).
+RATE_REL_TOL = 0.02
+
+
+@dataclass
+class Decision:
+    """Whether to attack a frame, and where: ``mask`` is an HxW bool array, None = the whole frame."""
+
+    attack: bool
+    mask: np.ndarray | None = None
+
+
+class Schedule:
+    """Base schedule: subclasses implement :meth:`_decide`; :meth:`decide` keeps ``attacked``."""
+
+    name: str = "base"
+
+    def __init__(self) -> None:
+        self.attacked: list[int] = []
+
+    def decide(self, index: int, frame) -> Decision:
+        """The decision for frame ``index`` (``frame``: the clean :class:`advslam.data.tum.Frame`)."""
+        d = self._decide(index, frame)
+        if d.attack:
+            self.attacked.append(index)
+        return d
+
+    def _decide(self, index: int, frame) -> Decision:
+        raise NotImplementedError
+
+    def observe(self, index: int, record) -> None:
+        """SLAM finished frame ``index``; ``record`` has ``t_total`` (wall seconds) and ``work`` (int)."""
+
+    def params(self) -> dict[str, Any]:
+        """The schedule's parameters, for run logs and cache keys."""
+        return {"name": self.name}
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{k}={v!r}" for k, v in self.params().items() if k != "name")
+        return f"{type(self).__name__}({args})"
+
+
+class AllFrames(Schedule):
+    name = "all"
+
+    def _decide(self, index: int, frame) -> Decision:
+        return Decision(True)
+
+
+def parse_rate(rate: float | str | Fraction) -> int:
+    """The period n of an attack rate F = 1/n, given as ``1/3``, ``"1/3"``, ``0.333`` or ``"0.5"``."""
+    try:
+        f = float(Fraction(rate.strip())) if isinstance(rate, str) else float(rate)
+    except (ValueError, ZeroDivisionError, TypeError):
+        raise ConfigError(f"attack rate {rate!r} is not a number; give F = 1/n, e.g. 1, 1/2 or 0.25") from None
+    if not (0.0 < f <= 1.0) or not math.isfinite(f):
+        raise ConfigError(f"attack rate F={rate!r} is outside (0, 1]; the study uses F = 1, 1/2, ..., 1/7")
+    n = round(1.0 / f)
+    if not math.isclose(f, 1.0 / n, rel_tol=RATE_REL_TOL):
+        raise ConfigError(f"attack rate F={rate!r} is not 1/n for a whole n (nearest: 1/{n}); the rate "
+                          "schedule attacks every n-th frame, so give F = 1, 1/2, ..., 1/7")
+    return n
+
+
+class FrameRate(Schedule):
+    """Attack frame i iff ``(i - phase) % n == 0`` for F = 1/n."""
+
+    name = "rate"
+
+    def __init__(self, rate: float | str, phase: int = 0) -> None:
+        super().__init__()
+        self.period = parse_rate(rate)
+        if isinstance(phase, bool) or not isinstance(phase, (int, np.integer)):
+            raise ConfigError(f"phase={phase!r} must be a whole number of frames")
+        self.phase = int(phase)
+        self.rate = rate
+
+    def _decide(self, index: int, frame) -> Decision:
+        return Decision((index - self.phase) % self.period == 0)
+
+    def params(self) -> dict[str, Any]:
+        return {"name": self.name, "rate": f"1/{self.period}", "phase": self.phase}
+
+
+def _signal_value(record, signal: str) -> float:
+    key = "t_total" if signal == "wall" else "work"
+    try:
+        value = record[key] if isinstance(record, Mapping) else getattr(record, key)
+    except (KeyError, AttributeError):
+        raise ConfigError(f"time-adaptive schedule with signal={signal!r} needs a record with {key!r}; "
+                          f"got {type(record).__name__} {record!r}") from None
+    value = float(value)
+    if not math.isfinite(value):
+        raise ConfigError(f"time-adaptive schedule: record {key}={value} is not finite")
+    return value
+
+
+class TimeAdaptive(Schedule):
+    """Attack frame i iff SLAM's time on frame i-1 exceeded the mean of its times on the frames before.
+
+    The reference is the mean over the observed frames before i-1: all of them by default
+    (``window=None``, the cumulative moving average), or the last ``window`` ones. The study compares the
+    previous frame's processing time to "the moving average of the processing times of the previous
+    frames" without naming a window, so the default takes all previous frames, which adds no free
+    parameter (for the cumulative mean, excluding or including frame i-1 in the mean gives the same
+    decision). Frames 0 and 1 are never attacked (no previous time, or nothing to compare it with), nor is
+    a frame whose predecessor was never observed.
+    """
+
+    name = "time"
+
+    def __init__(self, window: int | None = None, signal: str = "wall") -> None:
+        super().__init__()
+        if window is not None and (isinstance(window, bool) or not isinstance(window, (int, np.integer))
+                                   or window < 1):
+            raise ConfigError(f"time-adaptive window={window!r} must be a positive whole number of frames "
+                              "or None (average over all previous frames)")
+        if signal not in SIGNALS:
+            raise ConfigError(f"time-adaptive signal={signal!r} is not one of {', '.join(SIGNALS)} "
+                              "('wall': record.t_total seconds, 'work': record.work, reproducible)")
+        self.window = None if window is None else int(window)
+        self.signal = signal
+        #: Observed frame indices (sorted) and their signal values.
+        self.indices: list[int] = []
+        self.values: list[float] = []
+
+    def observe(self, index: int, record) -> None:
+        value = _signal_value(record, self.signal)
+        k = bisect.bisect_left(self.indices, int(index))
+        if k < len(self.indices) and self.indices[k] == index:  # observed again: the latest one counts
+            self.values[k] = value
+        else:
+            self.indices.insert(k, int(index))
+            self.values.insert(k, value)
+
+    def _decide(self, index: int, frame) -> Decision:
+        k = bisect.bisect_left(self.indices, index - 1)
+        if k == len(self.indices) or self.indices[k] != index - 1:
+            return Decision(False)
+        last, before = self.values[k], self.values[:k]
+        if self.window is not None:
+            before = before[-self.window:]
+        if not before:
+            return Decision(False)
+        return Decision(last > float(np.mean(before)))
+
+    def params(self) -> dict[str, Any]:
+        return {"name": self.name, "window": self.window, "signal": self.signal}
+
+
+class SpatiallyAdaptive(Schedule):
+    """Attack only the pixels inside the boxes a detector finds on the clean frame; no boxes, no attack.
+
+    ``detector`` is an :class:`advslam.detect.base.Detector`, a detector spec for
+    :func:`advslam.detect.load_detector`, or any object with ``detect(rgb) -> list of objects with .box``.
+    """
+
+    name = "spatial"
+
+    def __init__(self, detector) -> None:
+        super().__init__()
+        if detector is None:
+            raise ConfigError("the spatial schedule needs a detector (e.g. --detector "
+                              "darknet:yolov4.cfg:yolov4.weights, onnx:FastestDet.onnx or oracle)")
+        if isinstance(detector, str):
+            from advslam.detect import load_detector
+
+            detector = load_detector(detector)
+        if not callable(getattr(detector, "detect", None)):
+            raise ConfigError(f"spatial schedule: detector {detector!r} has no detect(rgb) method")
+        self.detector = detector
+        #: Boxes found per decided frame index, for the run log.
+        self.detections: dict[int, list] = {}
+
+    def _decide(self, index: int, frame) -> Decision:
+        from advslam.detect.stats import boxes_mask
+
+        detect_frame = getattr(self.detector, "detect_frame", None)
+        dets = list(detect_frame(frame) if callable(detect_frame) else self.detector.detect(frame.rgb))
+        self.detections[index] = dets
+        if not dets:
+            return Decision(False)
+        mask = boxes_mask(dets, frame.rgb.shape)
+        return Decision(bool(mask.any()), mask)
+
+    def params(self) -> dict[str, Any]:
+        p = getattr(self.detector, "params", None)
+        return {"name": self.name, "detector": p() if callable(p) else repr(self.detector)}
+
+
+def make_schedule(name: str, *, rate: float | str | None = None, phase: int = 0, window: int | None = None,
+                  signal: str = "wall", detector=None) -> Schedule:
+    """A fresh schedule by name (``all``, ``rate``, ``time``, ``spatial``).
+
+    ``rate``/``phase`` are used by ``rate``, ``window``/``signal`` by ``time``, ``detector`` by
+    ``spatial``; parameters that the named schedule does not use are ignored (logged at debug level), so
+    callers may pass one full set of options for every schedule.
+    """
+    if name == "all":
+        s: Schedule = AllFrames()
+    elif name == "rate":
+        if rate is None:
+            raise ConfigError("the rate schedule needs rate=F (F = 1, 1/2, ..., 1/7)")
+        s = FrameRate(rate, phase)
+    elif name == "time":
+        s = TimeAdaptive(window, signal)
+    elif name == "spatial":
+        s = SpatiallyAdaptive(detector)
+    else:
+        raise ConfigError(f"unknown attack schedule {name!r}; choose one of {', '.join(SCHEDULES)}")
+    logger.debug("schedule %r", s)
+    return s
