@@ -17,6 +17,7 @@ from advslam.errors import AdvslamError
 _COMMAND_MODULES = [
     "advslam.data.cli",
     "advslam.eval.cli",
+    "advslam.experiment_cli",
 ]
 
 
