@@ -1,0 +1,138 @@
+"""Iterative L-infinity attacks: PGD (Madry et al., 2018) and the transfer-boosting MI-FGSM (Dong et al., 2018)
+and DI-FGSM (Xie et al., 2019).
+
+All take ``steps`` signed-gradient steps of size ``alpha`` and project after each onto the eps-ball around the
+clean image and onto [0, 1]. Random numbers (random start, input diversity) come from the ``generator`` passed
+to the call, so a bank entry is reproducible from its key.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import torch
+import torch.nn.functional as F
+
+from advslam.attacks.base import Attack, check_alpha, check_steps
+from advslam.errors import AttackError
+
+logger = logging.getLogger(__name__)
+
+#: One generator for the batch, or one per image (the bank's choice: an image's result then does not depend
+#: on which images share its batch).
+Generators = torch.Generator | list[torch.Generator] | tuple[torch.Generator, ...] | None
+
+
+def _per_sample(x: torch.Tensor, generator: Generators) -> list[tuple[int, torch.Generator | None]]:
+    if isinstance(generator, (list, tuple)):
+        if len(generator) != x.shape[0]:
+            raise AttackError(f"{len(generator)} generators for a batch of {x.shape[0]} images")
+        return [(1, g) for g in generator]
+    return [(x.shape[0], generator)]
+
+
+class PGD(Attack):
+    """Projected gradient descent on the L-infinity ball, optionally from a uniform random start."""
+
+    def __init__(self, surrogate: torch.nn.Module, eps: float, alpha: float | None = None, steps: int = 10,
+                 random_start: bool = False):
+        super().__init__(surrogate, eps)
+        self.steps = check_steps(steps)
+        # Default step: 2.5 eps / steps (Madry et al.), so the walk can cross the ball.
+        self.alpha = check_alpha(alpha if alpha is not None else 2.5 * self.eps / self.steps)
+        self.random_start = bool(random_start)
+        self.stochastic = self.random_start
+
+    def params(self) -> dict:
+        return {"eps": self.eps, "alpha": self.alpha, "steps": self.steps, "random_start": self.random_start}
+
+    def _start(self, x: torch.Tensor, generator: Generators) -> torch.Tensor:
+        if not self.random_start:
+            return x.clone()
+        noise = torch.cat([torch.rand((n, *x.shape[1:]), generator=g) for n, g in _per_sample(x, generator)])
+        return (x + (2 * noise.to(x.device) - 1) * self.eps).clamp_(0, 1)
+
+    def _project(self, x_adv: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        return (x + (x_adv - x).clamp_(-self.eps, self.eps)).clamp_(0, 1)
+
+    def _step_direction(self, grad: torch.Tensor, state: dict) -> torch.Tensor:
+        return grad
+
+    def _loss_input(self, x_adv: torch.Tensor, generator: Generators) -> torch.Tensor:
+        return x_adv
+
+    def forward(self, x: torch.Tensor, target: torch.Tensor | None = None,
+                generator: Generators = None) -> torch.Tensor:
+        ctx = self.surrogate.prepare(x, target)
+        x_adv = self._start(x, generator)
+        state: dict = {}
+        for _ in range(self.steps):
+            grad = self._gradient_at(x_adv, ctx, generator)
+            x_adv = self._project(x_adv + self.alpha * self._step_direction(grad, state).sign(), x)
+        return x_adv
+
+    def _gradient_at(self, x_adv: torch.Tensor, ctx: object, generator: Generators) -> torch.Tensor:
+        x_adv = x_adv.detach().requires_grad_(True)
+        with torch.enable_grad():
+            loss = self.surrogate.loss(self._loss_input(x_adv, generator), ctx)
+            (grad,) = torch.autograd.grad(loss.sum(), x_adv)
+        self.n_gradients += x_adv.shape[0]
+        return grad
+
+
+class MIFGSM(PGD):
+    """Momentum iterative FGSM: accumulate L1-normalized gradients with ``decay``; steps of eps/steps."""
+
+    def __init__(self, surrogate: torch.nn.Module, eps: float, alpha: float | None = None, steps: int = 10,
+                 decay: float = 1.0, random_start: bool = False):
+        super().__init__(surrogate, eps, alpha if alpha is not None else eps / check_steps(steps), steps,
+                         random_start)
+        if not decay >= 0:
+            raise AttackError(f"decay={decay!r} must be >= 0 (1.0 in Dong et al.)")
+        self.decay = float(decay)
+
+    def params(self) -> dict:
+        return {**super().params(), "decay": self.decay}
+
+    def _step_direction(self, grad: torch.Tensor, state: dict) -> torch.Tensor:
+        l1 = grad.abs().mean(dim=(1, 2, 3), keepdim=True).clamp_min(1e-20)
+        g = grad / l1 + self.decay * state.get("momentum", 0.0)
+        state["momentum"] = g
+        return g
+
+
+class DIFGSM(MIFGSM):
+    """Diverse-inputs (M-)I-FGSM: with probability ``diversity_prob`` the loss sees the image shrunk by a
+    random factor in [resize_rate, 1] and zero-padded back at a random offset (our surrogates take any size,
+    so the image keeps its size instead of growing as in the 299 -> 330 original). ``decay=0`` is DI-FGSM,
+    ``decay>0`` M-DI2-FGSM."""
+
+    def __init__(self, surrogate: torch.nn.Module, eps: float, alpha: float | None = None, steps: int = 10,
+                 decay: float = 0.0, resize_rate: float = 0.9, diversity_prob: float = 0.5,
+                 random_start: bool = False):
+        super().__init__(surrogate, eps, alpha, steps, decay, random_start)
+        if not 0 < resize_rate <= 1:
+            raise AttackError(f"resize_rate={resize_rate!r} must be in (0, 1]")
+        if not 0 <= diversity_prob <= 1:
+            raise AttackError(f"diversity_prob={diversity_prob!r} must be in [0, 1]")
+        self.resize_rate, self.diversity_prob = float(resize_rate), float(diversity_prob)
+        self.stochastic = True
+
+    def params(self) -> dict:
+        return {**super().params(), "resize_rate": self.resize_rate, "diversity_prob": self.diversity_prob}
+
+    def _loss_input(self, x_adv: torch.Tensor, generator: Generators) -> torch.Tensor:
+        if isinstance(generator, (list, tuple)):
+            return torch.cat([self._diverse(x_adv[i:i + 1], g) for i, g in enumerate(generator)])
+        return self._diverse(x_adv, generator)
+
+    def _diverse(self, x_adv: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+        u = torch.rand(4, generator=generator).tolist()
+        if u[0] >= self.diversity_prob:
+            return x_adv
+        h, w = x_adv.shape[-2:]
+        s = self.resize_rate + (1 - self.resize_rate) * u[1]
+        nh, nw = max(1, round(h * s)), max(1, round(w * s))
+        top, left = int(u[2] * (h - nh + 1)), int(u[3] * (w - nw + 1))
+        small = F.interpolate(x_adv, size=(nh, nw), mode="bilinear", align_corners=False)
+        return F.pad(small, (left, w - nw - left, top, h - nh - top), value=0.0)
