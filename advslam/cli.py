@@ -17,6 +17,8 @@ from advslam.errors import AdvslamError
 _COMMAND_MODULES = [
     "advslam.data.cli",
     "advslam.eval.cli",
+    "advslam.detect.cli",
+    "advslam.attacks.cli",
     "advslam.experiment_cli",
 ]
 
