@@ -127,24 +127,29 @@ class _Perturber:
     def __init__(self, attack: AttackConfig, device: str):
         self.attack = attack
         self.bank = None
-        if attack.method not in ("none", "noise"):
+        if attack.method != "noise":
             from advslam.attacks.bank import PerturbationBank
             from advslam.attacks.surrogates import load_surrogate
 
             sur = load_surrogate(attack.surrogate, resolution=attack.resolution, device=device)
             self.bank = PerturbationBank(sur, device=device)
-        if attack.method == "noise":
-            from advslam.attacks.noise import SignNoise
 
-            self.noise = SignNoise(attack.eps, block=attack.block, channels=attack.channels)
+    @property
+    def gradients(self) -> int:
+        """Gradient evaluations this run needed (0 when every perturbation came from the bank)."""
+        return int(self.bank.stats["gradients"]) if self.bank is not None else 0
 
     def delta(self, image: np.ndarray, index: int) -> np.ndarray:
         """The perturbation (float32 HxWx3 in [-eps, eps]) for an 8-bit 3-channel image."""
         a = self.attack
         if a.method == "noise":
-            # Seed by run seed and frame index: independent per frame, reproducible per run.
-            return self.noise(image, seed=a.seed * 100003 + index)
-        kw: dict[str, Any] = {"frame_index": index}
+            from advslam.attacks.bank import frame_seed
+            from advslam.attacks.noise import sign_noise
+
+            # Seeded by run seed and frame index: independent per frame, reproducible per run.
+            return sign_noise(image.shape[0], image.shape[1], a.eps, seed=frame_seed(a.seed, index),
+                              block=a.block, channels=a.channels)
+        kw: dict[str, Any] = {"frame_index": index, "seed": a.seed}
         if a.method in ("pgd", "mifgsm", "difgsm"):
             kw.update(steps=a.steps, alpha=a.alpha if a.alpha is not None else a.eps / 4,
                       targeted=a.targeted, random_start=a.random_start,
@@ -160,14 +165,24 @@ class _Perturber:
         if a.modality in ("rgb", "rgbd"):
             delta = self.delta(frame.rgb, frame.index)
             rgb = apply_perturbation(frame.rgb, delta, mask)
-            stats.update(perturbation_stats(rgb.astype(np.float32) / 255 - frame.rgb.astype(np.float32) / 255,
-                                            a.eps, frame.rgb))
+            stats.update(image_distance(frame.rgb, rgb))
+            ps = perturbation_stats(delta, a.eps)
+            stats["grey_rel_eps"] = ps["grey_rel_eps"]
+            stats["channel_sign_agreement"] = ps["channel_sign_agreement"]
         if a.modality in ("depth", "rgbd"):
             from advslam.attacks.depth import attack_depth
 
             depth, dstats = attack_depth(frame.depth, lambda img: self.delta(img, frame.index), a.eps, mask)
             stats.update({f"depth_{k}": v for k, v in dstats.items()})
         return frame.replace(rgb=rgb, depth=depth), stats
+
+
+def image_distance(clean: np.ndarray, adv: np.ndarray) -> dict:
+    """L-inf, L2 (image units in [0, 1]) and PSNR (dB) of the frame SLAM sees against the clean one."""
+    d = adv.astype(np.float64) / 255.0 - clean.astype(np.float64) / 255.0
+    mse = float(np.mean(d * d))
+    return {"linf": float(np.abs(d).max()), "l2": float(np.sqrt(np.sum(d * d))),
+            "psnr_db": float(10 * np.log10(1.0 / mse)) if mse > 0 else float("inf")}
 
 
 def run_experiment(seq_dir: str | Path, attack: AttackConfig, out_dir: str | Path, *, features: str = "xfeat",
@@ -192,7 +207,7 @@ def run_experiment(seq_dir: str | Path, attack: AttackConfig, out_dir: str | Pat
     if attack.schedule == "spatial":
         from advslam.detect import load_detector
 
-        detector = load_detector(attack.detector, sequence_dir=seq.root)
+        detector = load_detector(attack.detector)
     schedule = make_schedule(attack.schedule, rate=attack.rate, phase=attack.phase, window=attack.window,
                              signal=attack.signal, detector=detector)
     perturb = _Perturber(attack, device) if attack.method != "none" else None
@@ -229,6 +244,7 @@ def run_experiment(seq_dir: str | Path, attack: AttackConfig, out_dir: str | Pat
         _write_attack_csv(tmp / "attack.csv", attack_rows)
         metrics = json.loads((tmp / "metrics.json").read_text())
         summary = summarize(attack_rows, result, schedule)
+        summary["gradients"] = perturb.gradients if perturb else 0
         run = {"params": params, "params_sha256": key, "label": attack.label, "summary": summary,
                "attacked_frames": list(getattr(schedule, "attacked", [])),
                "provenance": provenance(params, {"sequence_sha256": params["sequence_sha256"]})}
@@ -251,7 +267,7 @@ def summarize(rows: list[dict], result, schedule) -> dict:
     attacked = [r for r in rows if r["attacked"]]
     out: dict[str, Any] = {"n_frames": len(rows), "n_attacked": len(attacked),
                            "attacked_frac": len(attacked) / len(rows) if rows else 0.0}
-    for k in ("linf", "l2", "psnr_db", "grey_change", "depth_linf_m"):
+    for k in ("linf", "l2", "psnr_db", "grey_rel_eps", "channel_sign_agreement", "depth_linf_m"):
         vals = [r[k] for r in attacked if k in r and np.isfinite(r[k])]
         if vals:
             out[f"mean_{k}"] = float(np.mean(vals))
