@@ -1,0 +1,140 @@
+"""The batch runner on a tiny fake notebook: skipping, resuming after a crash, atomic outputs, scraps."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import nbformat
+import pandas as pd
+import pytest
+import yaml
+
+from advslam.batch import collect_results, finished_key, load_config, run_batch
+from advslam.errors import ConfigError
+
+FAKE_PARAMETERS = 'value = 1\ncrash_if = ""\nfigures_dir = "figs"\n'
+FAKE_BODY = """\
+import os
+from pathlib import Path
+import scrapbook as sb
+if crash_if and os.path.exists(crash_if):
+    raise RuntimeError("simulated crash")
+Path(figures_dir).mkdir(parents=True, exist_ok=True)
+# what the executing batch has written so far under the final notebook names
+finals = sorted(p.name for p in Path(figures_dir).parents[1].joinpath("notebooks").glob("*.ipynb")
+                if not p.name.startswith("."))
+sb.glue("double", value * 2)
+sb.glue("rows", [{"value": value, "square": value * value}])
+sb.glue("finals_seen", finals)
+"""
+
+
+def _fake_notebooks(root: Path) -> Path:
+    nb_dir = root / "nbs"
+    nb_dir.mkdir()
+    nb = nbformat.v4.new_notebook()
+    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    cell = nbformat.v4.new_code_cell(FAKE_PARAMETERS)
+    cell.metadata["tags"] = ["parameters"]
+    nb.cells = [cell, nbformat.v4.new_code_cell(FAKE_BODY)]
+    nbformat.write(nb, str(nb_dir / "fake.ipynb"))
+    return nb_dir
+
+
+def _params(root: Path, doc: dict) -> Path:
+    path = root / "params.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+@pytest.fixture()
+def nb_dir(tmp_path: Path) -> Path:
+    return _fake_notebooks(tmp_path)
+
+
+def test_config_errors_name_the_problem(tmp_path: Path, nb_dir: Path) -> None:
+    def bad(doc: dict, match: str) -> None:
+        with pytest.raises(ConfigError, match=match):
+            load_config(_params(tmp_path, {"notebooks": str(nb_dir), **doc}), tmp_path / "out")
+
+    bad({"jobs": [{"notebook": "nope"}]}, r"unknown notebook 'nope'.*fake")
+    bad({"jobs": [{"notebook": "fake", "parameters": {"valu": 2}}]}, r"no parameter\(s\) \['valu'\]")
+    bad({"jobs": [{"notebook": "fake", "params": {}}]}, r"unknown key\(s\) \['params'\]")
+    bad({"jobs": []}, "non-empty list")
+    bad({"defaults": {"frmes": 3}, "jobs": [{"notebook": "fake"}]}, r"default\(s\) \['frmes'\]")
+    bad({"job": [{"notebook": "fake"}]}, r"unknown top-level key\(s\) \['job'\]")
+    bad({"jobs": [{"notebook": "fake", "name": "a"}, {"notebook": "fake", "name": "a"}]}, "used twice")
+    (tmp_path / "broken.yaml").write_text("jobs: [\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_config(tmp_path / "broken.yaml")
+    with pytest.raises(ConfigError, match="not found"):
+        load_config(tmp_path / "missing.yaml")
+
+
+def test_defaults_names_and_automatic_parameters(tmp_path: Path, nb_dir: Path) -> None:
+    cfg = load_config(_params(tmp_path, {"notebooks": str(nb_dir), "defaults": {"value": 5},
+                                         "jobs": [{"notebook": "fake"}, {"notebook": "fake.ipynb",
+                                                                        "parameters": {"value": 6}}]}),
+                      tmp_path / "out")
+    assert [j.name for j in cfg.jobs] == ["fake", "fake_2"]
+    assert [j.parameters["value"] for j in cfg.jobs] == [5, 6]
+    assert cfg.jobs[0].parameters["figures_dir"] == str(tmp_path / "out" / "figures" / "fake")
+    assert cfg.jobs[0].key != cfg.jobs[1].key
+
+
+def test_batch_skips_resumes_and_collects(tmp_path: Path, nb_dir: Path) -> None:
+    out = tmp_path / "out"
+    flag = tmp_path / "crash.flag"
+    flag.write_text("")
+    params = _params(tmp_path, {"notebooks": str(nb_dir), "jobs": [
+        {"notebook": "fake", "name": "ok", "parameters": {"value": 3}},
+        {"notebook": "fake", "name": "crashy", "parameters": {"value": 4, "crash_if": str(flag)}}]})
+
+    # First batch, on a one-worker Dask LocalCluster: one job crashes, the other finishes.
+    res = {r.name: r for r in run_batch(params, out, workers=1, progress=False)}
+    assert res["ok"].status == "done" and res["crashy"].status == "failed"
+    assert "simulated crash" in res["crashy"].error
+    nbs = out / "notebooks"
+    assert sorted(p.name for p in nbs.iterdir()) == ["crashy.failed.ipynb", "ok.ipynb"]  # no partial file
+    assert finished_key(nbs / "crashy.failed.ipynb") is None  # a failed notebook never counts as done
+    results = json.loads((out / "results.json").read_text())["jobs"]
+    assert list(results) == ["ok"]
+    assert results["ok"]["scraps"]["double"] == 6
+    assert results["ok"]["scraps"]["rows"] == [{"value": 3, "square": 9}]
+    # While "ok" ran, its own executed notebook did not exist yet under the final name.
+    assert "ok.ipynb" not in results["ok"]["scraps"]["finals_seen"]
+    first_mtime = (nbs / "ok.ipynb").stat().st_mtime_ns
+
+    # Rerun after the cause of the crash is gone: the finished job is skipped, the failed one resumes.
+    flag.unlink()
+    res = {r.name: r.status for r in run_batch(params, out, workers=0, progress=False)}
+    assert res == {"ok": "skipped", "crashy": "done"}
+    assert (nbs / "ok.ipynb").stat().st_mtime_ns == first_mtime
+    assert not (nbs / "crashy.failed.ipynb").exists()
+    table = pd.read_csv(out / "results.csv")
+    assert set(table["job"]) == {"ok", "crashy"}
+    doubles = table[table["scrap"] == "double"].set_index("job")["value"].astype(int).to_dict()
+    assert doubles == {"ok": 6, "crashy": 8}
+
+    # Changed parameters invalidate only that job's notebook.
+    params = _params(tmp_path, {"notebooks": str(nb_dir), "jobs": [
+        {"notebook": "fake", "name": "ok", "parameters": {"value": 7}},
+        {"notebook": "fake", "name": "crashy", "parameters": {"value": 4, "crash_if": str(flag)}}]})
+    res = {r.name: r.status for r in run_batch(params, out, workers=0, progress=False)}
+    assert res == {"ok": "done", "crashy": "skipped"}
+
+
+def test_half_written_notebooks_are_ignored(tmp_path: Path, nb_dir: Path) -> None:
+    out = tmp_path / "out"
+    cfg = load_config(_params(tmp_path, {"notebooks": str(nb_dir), "jobs": [{"notebook": "fake"}]}), out)
+    final = cfg.jobs[0].output(out)
+    final.parent.mkdir(parents=True)
+    final.write_text('{"cells": [')  # e.g. a copy cut short: not valid JSON, so not finished
+    partial = final.with_name(".fake.123.partial.ipynb")
+    partial.write_text("{}")
+    assert finished_key(final) is None
+    assert collect_results(cfg.jobs, out) == {}
+    (res,) = run_batch(cfg.path, out, workers=0, progress=False)
+    assert res.status == "done" and finished_key(final) == cfg.jobs[0].key
+    assert not partial.exists()  # a killed batch's leftovers are cleaned up
