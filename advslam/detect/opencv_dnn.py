@@ -136,6 +136,7 @@ class DarknetYolo(Detector):
             raise DetectError(f"OpenCV cannot read darknet model {self.cfg} + {self.weights}: "
                               f"{str(exc).strip().splitlines()[-1]}; is the weights file complete and "
                               "made for this cfg?") from exc
+        self._check_complete()
         self.out_names = self.net.getUnconnectedOutLayersNames()
         classes = {int(m) for m in re.findall(r"^\s*classes\s*=\s*(\d+)", self.cfg.read_text(), re.M)}
         if len(classes) != 1:
@@ -145,6 +146,17 @@ class DarknetYolo(Detector):
         self.params_blob = _blob_params(self.size, swap_rb=False, letterbox=self.letterbox)
         logger.info("darknet %s: %dx%d input, %s, %d classes", self.cfg.name, *self.size,
                     "letterbox" if self.letterbox else "plain resize", len(self.names))
+
+    def _check_complete(self) -> None:
+        # OpenCV's darknet reader silently zero-fills the parameters of a truncated weights file; compare the
+        # file with the float32 parameters the cfg needs (OpenCV also counts a few non-weight blobs such as
+        # the [yolo] anchors, hence a margin rather than equality).
+        n_params = sum(int(b.size) for i in range(1, len(self.net.getLayerNames()) + 1)
+                       for b in self.net.getLayer(i).blobs)
+        size = self.weights.stat().st_size
+        if size < 0.99 * 4 * n_params:
+            raise DetectError(f"{self.weights}: {size} bytes, but {self.cfg.name} needs about {4 * n_params} "
+                              "bytes of weights; truncated download or weights of another cfg")
 
     def _infer(self, rgb: np.ndarray) -> list[Detection]:
         h, w = rgb.shape[:2]

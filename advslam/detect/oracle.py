@@ -113,8 +113,10 @@ class OracleDetector(Detector):
 
     def detect(self, rgb: np.ndarray, timestamp: float | None = None) -> list[Detection]:
         rgb = check_rgb(rgb)
-        if timestamp is None or self.path is None:
-            return self._infer(rgb) if timestamp is None else self._no_path()
+        if timestamp is None:
+            return self._infer(rgb)
+        if self.path is None:
+            return self._no_path()
         return self._lookup(self.path, timestamp, rgb.shape)
 
     def detect_frame(self, frame) -> list[Detection]:
