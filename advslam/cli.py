@@ -20,6 +20,7 @@ _COMMAND_MODULES = [
     "advslam.detect.cli",
     "advslam.attacks.cli",
     "advslam.experiment_cli",
+    "advslam.batch_cli",
 ]
 
 

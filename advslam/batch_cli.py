@@ -1,0 +1,53 @@
+"""``advslam batch`` (notebooks x parameters on Dask) and ``advslam report`` (the study's tables)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("batch", help="execute every (notebook, parameters) job of a params/*.yaml with papermill "
+                                     "as Dask tasks; finished jobs are skipped, so a rerun resumes")
+    p.add_argument("params", help="parameter file, e.g. params/offline.yaml")
+    p.add_argument("--scheduler", default=None, help="address of a running Dask scheduler (tcp://HOST:8786); "
+                                                     "default: a LocalCluster on this machine")
+    p.add_argument("--workers", type=int, default=1,
+                   help="LocalCluster worker processes (1 thread each); 0 = run serially in this process")
+    p.add_argument("--out", default="reports", help="executed notebooks, figures, results.csv/json")
+    p.add_argument("--download", action="store_true", help="fetch the TUM sequences the file lists first")
+    p.add_argument("--data-dir", default="data", help="where --download puts TUM sequences")
+    p.add_argument("--only", nargs="+", default=None, help="run only these jobs (names or notebook names)")
+    p.add_argument("--force", action="store_true", help="re-execute finished jobs too")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_batch)
+
+    p = sub.add_parser("report", help="the study's Tables 1-3 and the transfer table (CSV + Markdown), figures "
+                                      "and README.md with provenance, from a batch's results.json")
+    p.add_argument("--results", default="reports/results.json")
+    p.add_argument("--out", default="reports")
+    p.set_defaults(func=_report)
+
+
+def _batch(args: argparse.Namespace) -> int:
+    from advslam.batch import run_batch
+
+    results = run_batch(args.params, args.out, scheduler=args.scheduler, workers=args.workers,
+                        download=args.download, data_dir=args.data_dir, force=args.force,
+                        progress=not args.no_progress, only=args.only)
+    failed = [r for r in results if r.status == "failed"]
+    counts = {s: sum(r.status == s for r in results) for s in ("done", "skipped", "failed")}
+    print(f"batch: {counts['done']} done, {counts['skipped']} skipped, {counts['failed']} failed; "
+          f"results in {args.out}/results.csv")
+    for r in failed:
+        print(f"  FAILED {r.name}: see {r.output}\n    {(r.error or '').splitlines()[-1:]}")
+    return 1 if failed else 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from advslam.report import write_report
+
+    tables = write_report(args.results, args.out)
+    for name, df in tables.items():
+        print(f"{name}: {len(df)} rows")
+    print(f"report: {args.out}/README.md")
+    return 0

@@ -1,0 +1,199 @@
+"""The study's figures as matplotlib functions (the notebooks call them; each returns its Figure)."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg", force=False)  # headless batch runs; a notebook's inline backend still wins
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+logger = logging.getLogger(__name__)
+
+
+def save_figure(fig: plt.Figure, figures_dir: str | Path, name: str, dpi: int = 120) -> Path:
+    """Save ``fig`` as ``figures_dir/name.png`` (directories created)."""
+    path = Path(figures_dir) / f"{name}.png"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi, bbox_inches="tight", metadata={"Software": None})
+    return path
+
+
+def perturbation_figure(clean: np.ndarray, perturbations: Mapping[float, np.ndarray], title: str = "") -> plt.Figure:
+    """Study's Fig. 2: the original frame, the perturbation (sign, shown in [0, 1]) and the attacked frame
+    for every ``eps`` of ``perturbations`` (eps -> float HxWx3 delta in image units)."""
+    eps_list = sorted(perturbations)
+    fig, axes = plt.subplots(1, 2 + len(eps_list), figsize=(3.2 * (2 + len(eps_list)), 3))
+    axes[0].imshow(clean)
+    axes[0].set_title("original")
+    first = perturbations[eps_list[0]]
+    axes[1].imshow(np.clip(0.5 + 0.5 * np.sign(first), 0, 1))
+    axes[1].set_title("perturbation (sign)")
+    for ax, eps in zip(axes[2:], eps_list):
+        adv = np.clip(clean.astype(np.float32) / 255 + perturbations[eps], 0, 1)
+        ax.imshow(adv)
+        ax.set_title(f"ε = {eps:g}")
+    for ax in axes:
+        ax.axis("off")
+    fig.suptitle(title)
+    return fig
+
+
+def _origin_aligned(gt_path: str | Path, est_path: str | Path):
+    from evo.core import sync
+
+    from advslam.eval.metrics import read_tum
+
+    ref, est = sync.associate_trajectories(read_tum(gt_path), read_tum(est_path), max_diff=0.01)
+    est.align_origin(ref)
+    return ref, est
+
+
+def trajectory_figure(gt_path: str | Path, runs: Mapping[str, str | Path], title: str = "",
+                      axes_xy: tuple[int, int] = (0, 1)) -> plt.Figure:
+    """Study's Fig. 3: estimated trajectories (``trajectory.txt`` per run name) aligned at the first pose
+    with the groundtruth, seen from above (``axes_xy`` picks the two world axes)."""
+    fig, ax = plt.subplots(figsize=(5, 4.5))
+    i, j = axes_xy
+    ref = None
+    for name, path in runs.items():
+        ref, est = _origin_aligned(gt_path, path)
+        ax.plot(est.positions_xyz[:, i], est.positions_xyz[:, j], lw=1.2, label=name)
+    if ref is not None:
+        ax.plot(ref.positions_xyz[:, i], ref.positions_xyz[:, j], "k--", lw=1.5, label="groundtruth")
+    ax.set_xlabel("xyz"[i] + " (m)")
+    ax.set_ylabel("xyz"[j] + " (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(fontsize=8)
+    ax.set_title(title or "origin-aligned trajectories")
+    return fig
+
+
+def metric_vs_eps_figure(df: pd.DataFrame, metric: str, ylabel: str, title: str = "",
+                         attack_methods: Sequence[str] = ("fgsm", "pgd")) -> plt.Figure:
+    """A metric against eps: attacked runs (one line per method/surrogate), the noise control's mean with
+    its min-max band over seeds, and the clean baseline as a horizontal line."""
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    base = df[df["method"] == "none"][metric]
+    if len(base):
+        ax.axhline(float(base.mean()), color="k", ls="--", lw=1, label="clean baseline")
+    noise = df[df["method"] == "noise"]
+    if len(noise):
+        g = noise.groupby("eps")[metric]
+        m, lo, hi = g.mean(), g.min(), g.max()
+        n = int(g.count().min())
+        ax.plot(m.index, m.values, "o-", color="grey", label=f"noise control (mean, n={n})")
+        ax.fill_between(m.index, lo.values, hi.values, color="grey", alpha=0.25)
+    att = df[df["method"].isin(attack_methods)]
+    for (method, sur), g in att.groupby(["method", "surrogate"]):
+        g = g.groupby("eps")[metric].mean()
+        ax.plot(g.index, g.values, "s-", label=f"{method.upper()} ({sur})")
+    ax.set_xlabel("ε")
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title)
+    return fig
+
+
+def rate_figure(df: pd.DataFrame, metric: str = "ate_increase_m", title: str = "") -> plt.Figure:
+    """Study's Fig. 4: ATE increase against the attacked frame rate F (attack and noise control)."""
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    for method, g in df.groupby("method"):
+        g = g.groupby("rate_value")[metric].agg(["mean", "min", "max"]).sort_index()
+        ax.plot(g.index, g["mean"], "o-", label=method)
+        ax.fill_between(g.index, g["min"], g["max"], alpha=0.2)
+    ax.set_xlabel("attacked frame rate F")
+    ax.set_ylabel("ATE increase (m)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title)
+    return fig
+
+
+def per_frame_error(gt_path: str | Path, est_path: str | Path) -> pd.DataFrame:
+    """Per-frame translation error (m) of the origin-aligned estimate: the ATE timeline."""
+    ref, est = _origin_aligned(gt_path, est_path)
+    err = np.linalg.norm(ref.positions_xyz - est.positions_xyz, axis=1)
+    return pd.DataFrame({"timestamp": est.timestamps, "error_m": err})
+
+
+def time_adaptive_figure(frames_csv: str | Path, attack_csv: str | Path, errors: pd.DataFrame | None = None,
+                         signal: str = "work", title: str = "") -> plt.Figure:
+    """Study's Fig. 5: SLAM's per-frame time (or work), its running mean, the frames attacked, and the
+    per-frame trajectory error."""
+    frames = pd.read_csv(frames_csv)
+    attack = pd.read_csv(attack_csv)
+    col = "work" if signal == "work" else "t_total"
+    fig, axes = plt.subplots(2 if errors is not None else 1, 1, figsize=(8, 5.5 if errors is not None else 3),
+                             sharex=True, squeeze=False)
+    ax = axes[0, 0]
+    y = frames[col].astype(float)
+    ax.plot(frames["index"], y, lw=0.8, label=f"per-frame {col}")
+    ax.plot(frames["index"], y.expanding().mean().shift(1), lw=1.5, label="running mean of previous frames")
+    for idx in attack.loc[attack["attacked"] == 1, "index"]:
+        ax.axvspan(idx - 0.5, idx + 0.5, color="tab:red", alpha=0.15, lw=0)
+    ax.set_ylabel("work (count)" if signal == "work" else "time (s)")
+    ax.legend(fontsize=8, loc="upper right")
+    ax.set_title(title or "time-adaptive attack (red: attacked frames)")
+    if errors is not None:
+        ax2 = axes[1, 0]
+        idx = np.searchsorted(frames["timestamp"].to_numpy(float), errors["timestamp"].to_numpy(float))
+        ax2.plot(frames["index"].to_numpy()[np.clip(idx, 0, len(frames) - 1)], errors["error_m"], lw=1)
+        ax2.set_ylabel("translation error (m)")
+        ax2.set_xlabel("frame")
+    else:
+        ax.set_xlabel("frame")
+    return fig
+
+
+def boxes_figure(clean: np.ndarray, detections: Sequence, attacked: np.ndarray, title: str = "") -> plt.Figure:
+    """Study's Fig. 6: the detector's boxes on the clean frame and the frame with noise inside them."""
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    axes[0].imshow(clean)
+    for d in detections:
+        x0, y0, x1, y1 = d.box
+        axes[0].add_patch(plt.Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ec="lime", lw=1.5))
+        axes[0].text(x0, y0, d.class_name, color="lime", fontsize=7, va="bottom")
+    axes[0].set_title("detections (clean frame)")
+    axes[1].imshow(attacked)
+    axes[1].set_title("perturbed inside the boxes")
+    for ax in axes:
+        ax.axis("off")
+    fig.suptitle(title)
+    return fig
+
+
+def keypoints_figure(clean: np.ndarray, attacked: np.ndarray, kp_clean: np.ndarray, kp_attacked: np.ndarray,
+                     title: str = "") -> plt.Figure:
+    """Study's Fig. 7: the front end's keypoints on the clean and the attacked frame."""
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    for ax, img, kp, name in ((axes[0], clean, kp_clean, "clean"), (axes[1], attacked, kp_attacked, "attacked")):
+        ax.imshow(img)
+        if len(kp):
+            ax.scatter(kp[:, 0], kp[:, 1], s=3, c="yellow", marker="o", linewidths=0)
+        ax.set_title(f"{name}: {len(kp)} keypoints")
+        ax.axis("off")
+    fig.suptitle(title)
+    return fig
+
+
+def matrix_figure(table: pd.DataFrame, label: str, title: str = "") -> plt.Figure:
+    """A heatmap with the value in each cell (the transfer table: surrogate x front end)."""
+    fig, ax = plt.subplots(figsize=(1.4 * max(3, table.shape[1]) + 2, 0.6 * max(2, table.shape[0]) + 1.5))
+    vals = table.to_numpy(float)
+    im = ax.imshow(vals, cmap="viridis", aspect="auto")
+    ax.set_xticks(range(table.shape[1]), [str(c) for c in table.columns])
+    ax.set_yticks(range(table.shape[0]), [str(i) for i in table.index])
+    for (r, c), v in np.ndenumerate(vals):
+        ax.text(c, r, "–" if not np.isfinite(v) else f"{v:.3f}", ha="center", va="center", color="w", fontsize=8)
+    fig.colorbar(im, ax=ax, label=label)
+    ax.set_xlabel(table.columns.name or "")
+    ax.set_ylabel(table.index.name or "")
+    ax.set_title(title)
+    return fig
