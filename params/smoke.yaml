@@ -1,0 +1,28 @@
+description: >
+  Tiny run of every notebook for the tests (tests/test_notebooks.py): 24 synthetic frames, one eps, one noise
+  seed, resize-mode surrogate, ORB front end where the front end does not matter.
+defaults:
+  sequence: synthetic
+  frames: 24
+  features: orb
+  resolution: resize
+  noise_seeds: [0]
+jobs:
+  - notebook: 00_quickstart
+    parameters: {eps: 0.1}
+  - notebook: 01_perturbations
+    parameters: {frame_index: 3}
+  - notebook: 02_all_frames
+    parameters: {eps_list: [0.1], random_eps: [0.1]}
+  - notebook: 03_rate
+    parameters: {rates: ["1/2"]}
+  - notebook: 04_time_adaptive
+  - notebook: 05_spatial
+  - notebook: 06_features
+    parameters: {frame_index: 3}
+  - notebook: 07_targeted
+    parameters: {eps_list: [0.1], steps: 2}
+  - notebook: 08_depth
+    parameters: {modalities: [depth]}
+  - notebook: 09_transferability
+    parameters: {surrogates: [default, random], front_ends: [orb]}
