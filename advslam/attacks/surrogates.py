@@ -20,7 +20,10 @@ perturbation is still full resolution.
 from __future__ import annotations
 
 import logging
+import os
+import socket
 from pathlib import Path
+from urllib.parse import urlparse
 
 import torch
 import torch.nn.functional as F
@@ -91,6 +94,54 @@ class Classifier(Surrogate):
         return -ce if ctx["targeted"] else ce
 
 
+#: Files timm looks for in a hub repo, in its own order of preference.
+_HUB_FILES = ("model.safetensors", "pytorch_model.bin", "open_clip_pytorch_model.bin")
+PROBE_TIMEOUT_S = 2.0
+
+
+def _hub_reachable(url: str, timeout: float = PROBE_TIMEOUT_S) -> bool:
+    """One TCP connect to the hub (or the HTTPS proxy in between): huggingface_hub's own retries take ~30 s
+    to give up offline, this takes at most ``timeout``."""
+    proxy = os.environ.get("HTTPS_PROXY") or os.environ.get("https_proxy")
+    target = urlparse(proxy or url)
+    port = target.port or (443 if target.scheme == "https" else 80)
+    try:
+        with socket.create_connection((target.hostname, port), timeout=timeout):
+            return True
+    except OSError:
+        return False
+
+
+def _cached_or_reachable(name: str) -> Path | None:
+    """The locally cached pretrained weights of timm model ``name`` (loaded from disk, no hub request), or None
+    when they are not cached but the hub answers. Raises AttackError at once, naming the offline alternatives,
+    when neither holds."""
+    from huggingface_hub import constants, try_to_load_from_cache
+    from timm.models import get_pretrained_cfg
+
+    cfg = get_pretrained_cfg(name)
+    if cfg is None or not (cfg.hf_hub_id or cfg.url):
+        raise AttackError(f"timm model {name!r} has no pretrained weights; use random:{name} or weights=FILE")
+    if cfg.hf_hub_id:
+        repo = cfg.hf_hub_id.split("@")[0]
+        for f in (cfg.hf_hub_filename,) if cfg.hf_hub_filename else _HUB_FILES:
+            hit = try_to_load_from_cache(repo, f)
+            if isinstance(hit, str):
+                return Path(hit)
+    if cfg.url:
+        hit = Path(torch.hub.get_dir()) / "checkpoints" / Path(urlparse(cfg.url).path).name
+        if hit.is_file():
+            return hit
+    where = constants.ENDPOINT if cfg.hf_hub_id else cfg.url
+    if constants.HF_HUB_OFFLINE:
+        raise AttackError(f"timm:{name}: weights are not in the local cache and HF_HUB_OFFLINE is set; "
+                          + OFFLINE_HINT)
+    if not _hub_reachable(where):
+        raise AttackError(f"timm:{name}: weights are not in the local cache and {urlparse(where).hostname} is "
+                          "unreachable (offline?); " + OFFLINE_HINT)
+    return None
+
+
 def _timm_classifier(name: str, pretrained: bool, weights: str | Path | None, seed: int,
                      resolution: str) -> Classifier:
     import timm
@@ -106,8 +157,10 @@ def _timm_classifier(name: str, pretrained: bool, weights: str | Path | None, se
         net.load_state_dict(state.get("state_dict", state) if isinstance(state, dict) else state)
         wid = sha256_file(weights)
     elif pretrained:
+        cached = _cached_or_reachable(name)
+        overlay = {"file": str(cached), "source": ""} if cached else None
         try:
-            net = timm.create_model(name, pretrained=True)
+            net = timm.create_model(name, pretrained=True, pretrained_cfg_overlay=overlay)
         except Exception as exc:  # hub errors come as many types (OSError, HTTPError, LocalEntryNotFound)
             raise AttackError(f"cannot load pretrained weights for timm:{name} ({type(exc).__name__}: {exc}); "
                               + OFFLINE_HINT) from exc
@@ -141,7 +194,7 @@ def load_surrogate(spec: str, resolution: str = "native", weights: str | Path | 
     elif kind == "feature":
         from advslam.attacks.feature_surrogate import feature_surrogate
 
-        sur = feature_surrogate(arg)
+        sur = feature_surrogate(arg, resolution=resolution)
     else:
         raise AttackError(f"unknown surrogate kind {kind!r} in {spec!r}; use timm, random, tflite or feature")
     for p in sur.parameters():

@@ -1,0 +1,155 @@
+"""Surrogate loading: feature-network surrogates, timm offline behaviour, spec errors, random baselines."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import advslam.attacks.feature_surrogate as fs
+import advslam.attacks.surrogates as surrogates
+from advslam.attacks.feature_surrogate import feature_surrogate
+from advslam.attacks.surrogates import OFFLINE_HINT, load_surrogate
+from advslam.data.tum import TumSequence
+from advslam.errors import AttackError
+
+
+@pytest.fixture(scope="module")
+def frame(xyz_head) -> torch.Tensor:
+    rgb = TumSequence(xyz_head, max_frames=1)[0].rgb
+    return torch.from_numpy(rgb).permute(2, 0, 1)[None].float() / 255.0
+
+
+def _ascend(sur, x0, ctx, steps=3, eps=8 / 255, alpha=2 / 255):
+    x = x0.clone()
+    for _ in range(steps):
+        x.requires_grad_(True)
+        (g,) = torch.autograd.grad(sur.loss(x, ctx).sum(), x)
+        x = (x0 + (x.detach() + alpha * g.sign() - x0).clamp(-eps, eps)).clamp(0, 1)
+    return x
+
+
+@pytest.mark.parametrize("name", ["xfeat", "aliked", "disk"])
+def test_feature_loss_rises_under_ascent(frame, name):
+    torch.manual_seed(0)
+    # ALIKED and DISK take ~10-20 s per full-frame backward on 2 CPU cores: a real 128x192 crop keeps this fast.
+    x0 = frame if name == "xfeat" else frame[..., 176:304, 224:416].contiguous()
+    sur = feature_surrogate(name, top_k=256)
+    assert sur.spec == f"feature:{name}" and len(sur.weights_id) == 64
+    ctx = sur.prepare(x0)
+    assert ctx["keypoints"].shape == (1, 256, 2)
+    x = x0.clone().requires_grad_(True)
+    clean = sur.loss(x, ctx)
+    assert clean.shape == (1,) and abs(float(clean.detach())) < 1e-4  # both terms are 0 on the clean frame
+    clean.sum().backward()
+    assert x.grad.abs().sum() > 0
+    x_adv = _ascend(sur, x0, ctx)
+    with torch.no_grad():
+        attacked = sur.loss(x_adv, ctx)
+    assert float(attacked) > 0.1, f"{name}: loss {float(attacked):.4f} after 3 ascent steps"
+
+
+def test_xfeat_dense_maps_equal_the_package(frame):
+    sur = feature_surrogate("xfeat")
+    with torch.no_grad():
+        feats, _, reliability = sur.adapter.net(frame)
+        _, rel, desc = sur.adapter.dense(frame)
+    torch.testing.assert_close(desc, feats)
+    torch.testing.assert_close(rel, reliability)
+
+
+def test_feature_errors(monkeypatch, tmp_path, frame):
+    with pytest.raises(AttackError, match="'sift'"):
+        load_surrogate("feature:sift")
+    with pytest.raises(AttackError, match="resize"):
+        load_surrogate("feature:xfeat", resolution="resize")
+    sur = feature_surrogate("xfeat", top_k=8)
+    with pytest.raises(AttackError, match="targeted"):
+        sur.prepare(frame, target=torch.tensor([3]))
+    missing = tmp_path / "xfeat.pt"
+    monkeypatch.setattr(fs, "_weights_path", lambda name: missing)
+    with pytest.raises(AttackError, match="xfeat.pt"):
+        load_surrogate("feature:xfeat")
+
+
+def test_spec_errors_name_the_value():
+    with pytest.raises(AttackError, match="'onnx'"):
+        load_surrogate("onnx:foo")
+    with pytest.raises(AttackError, match="KIND:ARG"):
+        load_surrogate("mobilenetv2_100")
+    with pytest.raises(AttackError, match="'no_such_net_v9'"):
+        load_surrogate("random:no_such_net_v9")
+    with pytest.raises(AttackError, match="'no_such_net_v9'"):
+        load_surrogate("timm:no_such_net_v9")
+
+
+def _no_cache(monkeypatch):
+    import huggingface_hub
+    from huggingface_hub import constants
+
+    monkeypatch.setattr(huggingface_hub, "try_to_load_from_cache", lambda *a, **k: None)
+    monkeypatch.setattr(constants, "HF_HUB_OFFLINE", False)
+    monkeypatch.setattr(torch.hub, "get_dir", lambda: "/nonexistent-torch-hub")
+
+
+def test_timm_offline_fails_before_touching_the_hub(monkeypatch):
+    import timm
+
+    _no_cache(monkeypatch)
+    monkeypatch.setattr(surrogates, "_hub_reachable", lambda url, timeout=2.0: False)
+
+    def no_hub(*args, **kwargs):
+        raise AssertionError("timm.create_model reached: the hub retries would run")
+
+    monkeypatch.setattr(timm, "create_model", no_hub)
+    with pytest.raises(AttackError) as info:
+        load_surrogate("timm:mobilenetv2_100")
+    assert OFFLINE_HINT in str(info.value) and "unreachable" in str(info.value)
+
+
+def test_timm_honours_hf_hub_offline(monkeypatch):
+    from huggingface_hub import constants
+
+    _no_cache(monkeypatch)
+    monkeypatch.setattr(constants, "HF_HUB_OFFLINE", True)
+    with pytest.raises(AttackError, match="HF_HUB_OFFLINE"):
+        load_surrogate("timm:mobilenetv2_100")
+
+
+def test_hub_probe_is_a_bounded_connect():
+    # Port 9 on localhost is closed: the probe must say so rather than hang or raise.
+    assert surrogates._hub_reachable("https://127.0.0.1:9", timeout=0.5) is False
+
+
+def test_timm_loads_cached_weights_from_disk(monkeypatch, tmp_path):
+    import huggingface_hub
+    import timm
+
+    torch.manual_seed(1)
+    ref = timm.create_model("mobilenetv2_100", pretrained=False)
+    ckpt = tmp_path / "pytorch_model.bin"
+    torch.save(ref.state_dict(), ckpt)
+    monkeypatch.setattr(huggingface_hub, "try_to_load_from_cache",
+                        lambda repo, f, **k: str(ckpt) if f == "pytorch_model.bin" else None)
+    monkeypatch.setattr(surrogates, "_hub_reachable", lambda *a, **k: pytest.fail("probed despite a cache hit"))
+    sur = load_surrogate("timm:mobilenetv2_100")
+    torch.testing.assert_close(sur.net.classifier.weight, ref.classifier.weight)
+
+
+@pytest.mark.parametrize("arch", ["mobilenetv2_100", "densenet121", "inception_resnet_v2"])
+def test_random_classifiers_native_and_resize(arch):
+    x = torch.rand(1, 3, 480, 640, generator=torch.Generator().manual_seed(0))
+    sur = load_surrogate(f"random:{arch}", resolution="native", seed=3)
+    assert sur.weights_id == "random-seed:3"
+    keys = set()
+    for res in ("native", "resize"):
+        sur.resolution = res  # same weights, other policy (building inception_resnet_v2 twice costs seconds)
+        keys.add(sur.cache_key())
+        with torch.no_grad():
+            assert sur(x).shape == (1, 1000)
+    assert len(keys) == 2
+
+
+def test_random_weights_follow_the_seed():
+    a, b, c = (load_surrogate("random:mobilenetv2_100", seed=s) for s in (3, 3, 4))
+    torch.testing.assert_close(next(a.parameters()), next(b.parameters()))
+    assert not torch.equal(next(a.parameters()), next(c.parameters()))
