@@ -17,6 +17,7 @@ from advslam.errors import AdvslamError
 _COMMAND_MODULES = [
     "advslam.data.cli",
     "advslam.eval.cli",
+    "advslam.slam.cli",
     "advslam.detect.cli",
     "advslam.attacks.cli",
     "advslam.experiment_cli",

@@ -1,0 +1,102 @@
+"""The map: keyframes (the relocalization database) and the 3D landmarks they observe."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from advslam.slam.features import Features
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class Keyframe:
+    id: int
+    frame_index: int
+    timestamp: float
+    T_wc: np.ndarray  #: refined by bundle adjustment
+    features: Features
+    uv: np.ndarray  #: (N, 2) undistorted keypoints
+    z: np.ndarray  #: (N,) depth at each keypoint, 0 = none
+    landmark_ids: np.ndarray  #: (N,) landmark of each keypoint, -1 = none
+    odo_image: object = None  #: the odometry's prepared RGBD image
+    #: landmarks of this keyframe the first frame tracked against it matched (the keyframe-decision baseline)
+    baseline_tracked: int | None = None
+
+    def observed(self) -> np.ndarray:
+        return np.flatnonzero(self.landmark_ids >= 0)
+
+
+@dataclass
+class Landmark:
+    id: int
+    position: np.ndarray  #: world (3,)
+    descriptor: np.ndarray  #: of the latest observation (follows slow appearance change)
+    observations: dict[int, int] = field(default_factory=dict)  #: keyframe id -> keypoint index
+
+
+class Map:
+    def __init__(self) -> None:
+        self.keyframes: list[Keyframe] = []
+        self.landmarks: dict[int, Landmark] = {}
+        self._next_landmark = 0
+
+    def __len__(self) -> int:
+        return len(self.keyframes)
+
+    def keyframe(self, kf_id: int) -> Keyframe:
+        return self.keyframes[kf_id]
+
+    def add_landmark(self, position: np.ndarray, descriptor: np.ndarray, kf: Keyframe, kp: int) -> int:
+        lid = self._next_landmark
+        self._next_landmark += 1
+        self.landmarks[lid] = Landmark(lid, position, descriptor, {kf.id: kp})
+        kf.landmark_ids[kp] = lid
+        return lid
+
+    def observe(self, lid: int, kf: Keyframe, kp: int) -> None:
+        lm = self.landmarks[lid]
+        if kf.id in lm.observations:  # two keypoints matched one landmark: keep the first
+            return
+        lm.observations[kf.id] = kp
+        lm.descriptor = kf.features.descriptors[kp]
+        kf.landmark_ids[kp] = lid
+
+    def remove_observation(self, lid: int, kf_id: int) -> None:
+        lm = self.landmarks.get(lid)
+        if lm is None or kf_id not in lm.observations:
+            return
+        kp = lm.observations.pop(kf_id)
+        self.keyframes[kf_id].landmark_ids[kp] = -1
+        if not lm.observations:
+            del self.landmarks[lid]
+
+    def local_keyframes(self, ref: Keyframe, n: int) -> list[Keyframe]:
+        """``ref`` and the ``n - 1`` keyframes sharing most landmarks with it (its covisibility neighbours)."""
+        counts: dict[int, int] = {}
+        for lid in ref.landmark_ids[ref.landmark_ids >= 0]:
+            for kid in self.landmarks[int(lid)].observations:
+                if kid != ref.id:
+                    counts[kid] = counts.get(kid, 0) + 1
+        best = sorted(counts, key=lambda k: (-counts[k], -k))[: max(n - 1, 0)]
+        return [ref] + [self.keyframes[k] for k in best]
+
+    def local_landmarks(self, kfs: list[Keyframe]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Ids, world positions and descriptors of the landmarks the keyframes observe (deduplicated)."""
+        ids: list[int] = []
+        seen: set[int] = set()
+        for kf in kfs:
+            for lid in kf.landmark_ids[kf.landmark_ids >= 0]:
+                lid = int(lid)
+                if lid not in seen:
+                    seen.add(lid)
+                    ids.append(lid)
+        if not ids:
+            return np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, kfs[0].features.descriptors.shape[1]),
+                                                                    kfs[0].features.descriptors.dtype)
+        lms = [self.landmarks[i] for i in ids]
+        return (np.asarray(ids, np.int64), np.stack([lm.position for lm in lms]),
+                np.stack([lm.descriptor for lm in lms]))

@@ -1,0 +1,72 @@
+"""Descriptor matching: mutual nearest neighbours with Lowe's ratio test and an absolute threshold.
+
+Float descriptors (L2-normalised) are compared by cosine similarity in one matrix product (torch, which uses
+the BLAS threads); ORB's binary descriptors by Hamming distance with OpenCV's brute-force matcher.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import cv2
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+
+def _empty() -> tuple[np.ndarray, np.ndarray]:
+    return np.zeros(0, np.int64), np.zeros(0, np.int64)
+
+
+def match_float(d0: np.ndarray, d1: np.ndarray, ratio: float = 0.9,
+                min_similarity: float = 0.8) -> tuple[np.ndarray, np.ndarray]:
+    """Indices ``(i0, i1)`` of mutual nearest neighbours of L2-normalised descriptors passing both tests."""
+    import torch
+
+    if len(d0) == 0 or len(d1) == 0:
+        return _empty()
+    with torch.inference_mode():
+        sim = torch.from_numpy(d0) @ torch.from_numpy(d1).T
+        k = min(2, sim.shape[1])
+        top, arg = sim.topk(k, dim=1)
+        back = sim.argmax(dim=0)
+    top, arg, back = top.numpy(), arg.numpy(), back.numpy()
+    i0 = np.arange(len(d0))
+    keep = (back[arg[:, 0]] == i0) & (top[:, 0] >= min_similarity)
+    if k == 2 and ratio < 1.0:
+        # Ratio of Euclidean distances; for unit vectors |a-b|^2 = 2 - 2 cos.
+        dist = np.sqrt(np.maximum(2.0 - 2.0 * top, 0.0))
+        keep &= dist[:, 0] < ratio * dist[:, 1]
+    return i0[keep], arg[keep, 0].astype(np.int64)
+
+
+def match_binary(d0: np.ndarray, d1: np.ndarray, ratio: float = 0.9,
+                 max_hamming: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """Mutual nearest neighbours of binary descriptors under Hamming distance with a ratio test."""
+    if len(d0) == 0 or len(d1) == 0:
+        return _empty()
+    bf = cv2.BFMatcher(cv2.NORM_HAMMING)
+    fwd = bf.knnMatch(d0, d1, k=2)
+    back = np.full(len(d1), -1, np.int64)
+    for m in bf.match(d1, d0):
+        back[m.queryIdx] = m.trainIdx
+    i0, i1 = [], []
+    for ms in fwd:
+        if not ms:
+            continue
+        best = ms[0]
+        if best.distance > max_hamming or back[best.trainIdx] != best.queryIdx:
+            continue
+        if len(ms) > 1 and best.distance >= ratio * ms[1].distance:
+            continue
+        i0.append(best.queryIdx)
+        i1.append(best.trainIdx)
+    return np.asarray(i0, np.int64), np.asarray(i1, np.int64)
+
+
+def match_descriptors(d0: np.ndarray, d1: np.ndarray, ratio: float = 0.9, min_similarity: float = 0.8,
+                      max_hamming: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """Match by the descriptor type: Hamming for uint8, cosine for float."""
+    if d0.dtype == np.uint8:
+        return match_binary(d0, d1, ratio=ratio, max_hamming=max_hamming)
+    return match_float(d0, d1, ratio=ratio, min_similarity=min_similarity)

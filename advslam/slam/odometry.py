@@ -1,0 +1,85 @@
+"""Dense RGB-D odometry refinement with Open3D's tensor pipeline (hybrid photometric + geometric).
+
+Started at the PnP pose it needs only a few Gauss-Newton steps, so it runs on an undistorted, downscaled image
+(one ``cv2.remap`` does both) with few pyramid levels: the default (half resolution, 2 levels) costs ~20 ms
+on 2 cores where full resolution with Open3D's default pyramid costs ~0.4 s.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from advslam.data.camera import Camera
+from advslam.slam.geometry import DEPTH_MAX, DEPTH_MIN
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class OdometryResult:
+    ok: bool
+    T_target_source: np.ndarray  #: maps source-camera points into the target camera
+    fitness: float  #: fraction of pixels with a valid correspondence
+    inlier_rmse: float
+
+
+class RgbdOdometry:
+    """``prepare(rgb, depth)`` once per frame, then ``refine(source, target, init)``."""
+
+    def __init__(self, camera: Camera, scale: float = 0.5, iterations: tuple[int, ...] = (6, 4),
+                 depth_outlier_trunc: float = 0.07, depth_huber_delta: float = 0.05,
+                 intensity_huber_delta: float = 0.1, min_fitness: float = 0.3):
+        import open3d as o3d
+        import open3d.core as o3c
+
+        self._o3d, self._o3c = o3d, o3c
+        self.OD = o3d.t.pipelines.odometry
+        self.camera = camera
+        self.iterations = tuple(int(i) for i in iterations)  # finest level first (Open3D's order)
+        self.min_fitness = min_fitness
+        w, h = int(round(camera.width * scale)), int(round(camera.height * scale))
+        sx, sy = w / camera.width, h / camera.height
+        # Pixel centres: x' = (x + 0.5) * s - 0.5.
+        self.K = np.array([[camera.fx * sx, 0, (camera.cx + 0.5) * sx - 0.5],
+                           [0, camera.fy * sy, (camera.cy + 0.5) * sy - 0.5], [0, 0, 1.0]])
+        self.map1, self.map2 = cv2.initUndistortRectifyMap(camera.K, camera.dist_coeffs, None, self.K, (w, h),
+                                                           cv2.CV_16SC2)
+        self._K_t = o3c.Tensor(self.K, o3c.float64)
+        self._criteria = [self.OD.OdometryConvergenceCriteria(i) for i in self.iterations]
+        self._params = self.OD.OdometryLossParams(depth_outlier_trunc, depth_huber_delta, intensity_huber_delta)
+        self.size = (w, h)
+        self.scale = scale
+
+    @property
+    def work(self) -> int:
+        """Iteration budget of one refinement (a deterministic work count)."""
+        return int(sum(self.iterations))
+
+    def prepare(self, rgb: np.ndarray, depth: np.ndarray):
+        """The undistorted, downscaled Open3D RGBD image of a frame."""
+        gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+        if self.scale < 1.0:
+            # Pre-blur so the remap's bilinear sampling does not alias when it downsamples.
+            gray = cv2.GaussianBlur(gray, (3, 3), 0)
+        g = cv2.remap(gray, self.map1, self.map2, cv2.INTER_LINEAR).astype(np.float32) * np.float32(1 / 255)
+        d = cv2.remap(depth, self.map1, self.map2, cv2.INTER_NEAREST)
+        d[(d < DEPTH_MIN) | (d > DEPTH_MAX)] = 0.0
+        Image = self._o3d.t.geometry.Image
+        return self._o3d.t.geometry.RGBDImage(Image(self._o3c.Tensor(np.ascontiguousarray(np.repeat(g[..., None], 3, axis=2)))),
+                                              Image(self._o3c.Tensor(np.ascontiguousarray(d))))
+
+    def refine(self, source, target, init_T_target_source: np.ndarray) -> OdometryResult:
+        try:
+            r = self.OD.rgbd_odometry_multi_scale(
+                source, target, self._K_t, self._o3c.Tensor(np.asarray(init_T_target_source, np.float64)),
+                1.0, DEPTH_MAX, self._criteria, self.OD.Method.Hybrid, self._params)
+        except RuntimeError as exc:  # Open3D raises when no pixel has a valid correspondence
+            logger.debug("odometry failed: %s", exc)
+            return OdometryResult(False, np.asarray(init_T_target_source), 0.0, float("inf"))
+        T = r.transformation.numpy().astype(np.float64)
+        ok = bool(np.all(np.isfinite(T))) and r.fitness >= self.min_fitness
+        return OdometryResult(ok, T, float(r.fitness), float(r.inlier_rmse))

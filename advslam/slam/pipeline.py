@@ -1,0 +1,511 @@
+"""The attacked system: keyframe-based RGB-D SLAM on a CNN feature front end.
+
+Per frame: detect features -> match against the local map (the reference keyframe's landmarks and those of
+its covisible keyframes) -> PnP-RANSAC on the matched 3D landmarks -> dense RGB-D odometry (Open3D, hybrid)
+against the reference keyframe, started at the PnP pose -> the state machine (:mod:`advslam.slam.state`)
+decides TRACKED / LOST and which estimate to keep. A tracked frame that sees too little of its reference
+keyframe or moved far from it becomes a keyframe; each insertion triggers a windowed bundle adjustment
+(:mod:`advslam.slam.ba`). While LOST, every frame is matched against the keyframe database until one gives
+enough PnP inliers (relocalization). Non-keyframes store their pose relative to their reference keyframe,
+so the final trajectory follows the keyframes' refinement. The first frame defines the world (identity).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import logging
+import os
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from advslam.data.camera import Camera
+from advslam.data.tum import Frame
+from advslam.errors import SlamError
+from advslam.slam.features import FEATURES, Features, make_extractor
+from advslam.slam.geometry import backproject, pose_delta, sample_depth, solve_pnp, transform, undistort_points
+from advslam.slam.map import Keyframe, Map
+from advslam.slam.matching import match_descriptors
+from advslam.slam.state import Evidence, PoseSource, TrackingState, TrackingStateMachine
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class SlamConfig:
+    """Every knob of the pipeline; ``use_pnp`` / ``use_odometry`` / ``use_ba`` select the ablations."""
+
+    features: str = "xfeat"
+    top_k: int = 1000
+    threshold: float | None = None  #: detection threshold; None keeps the front end's default
+    # matching
+    ratio: float = 0.95
+    min_similarity: float = 0.75
+    max_hamming: int = 64
+    # ablation switches
+    use_pnp: bool = True
+    use_odometry: bool = True
+    use_ba: bool = True
+    # PnP
+    reproj_px: float = 3.0
+    ransac_iters: int = 200
+    # dense odometry
+    odom_scale: float = 0.5
+    odom_iterations: tuple[int, ...] = (6, 4)
+    odom_min_fitness: float = 0.3
+    # state machine
+    min_inliers: int = 30
+    weak_inliers: int = 12
+    agree_dt: float = 0.03
+    agree_dr: float = 2.0
+    # keyframes / local map / BA
+    #: new keyframe when the frame tracks fewer of the reference keyframe's landmarks than this fraction of
+    #: what the first frame after it tracked (ORB-SLAM's test, against a baseline our keyframe sets itself)
+    kf_min_tracked_ratio: float = 0.7
+    kf_max_new_landmarks: int = 600  #: best-scored new landmarks per keyframe (bounds the map and BA)
+    kf_max_translation: float = 0.10
+    kf_max_rotation_deg: float = 10.0
+    local_keyframes: int = 5
+    ba_window: int = 6
+    ba_iterations: int = 10
+    # relocalization
+    reloc_min_inliers: int = 30
+    reloc_max_keyframes: int = 40
+    # input checks
+    min_valid_depth: float = 0.05  #: fraction of pixels with depth needed to start or add keyframes
+    min_init_points: int = 50
+    num_threads: int | None = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.features not in FEATURES:
+            raise SlamError(f"unknown feature front end {self.features!r}; choose one of {list(FEATURES)}")
+        if not (self.use_pnp or self.use_odometry):
+            raise SlamError("use_pnp and use_odometry are both off: nothing would estimate a pose")
+        self.odom_iterations = tuple(int(i) for i in self.odom_iterations)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["odom_iterations"] = list(self.odom_iterations)
+        return d
+
+    @property
+    def mode(self) -> str:
+        parts = [p for p, on in (("pnp", self.use_pnp), ("odometry", self.use_odometry)) if on]
+        return "+".join(parts) + ("+ba" if self.use_ba else "")
+
+
+@dataclass
+class FrameRecord:
+    """What the tracker did with one input frame (one row of ``frames.csv``)."""
+
+    index: int
+    timestamp: float
+    state: str = TrackingState.LOST.value
+    pose: np.ndarray | None = None  #: the online estimate (T_wc), None when LOST
+    n_keypoints: int = 0
+    n_matches: int = 0
+    n_inliers: int = 0
+    t_features: float = 0.0
+    t_matching: float = 0.0
+    t_pnp: float = 0.0
+    t_odometry: float = 0.0
+    t_ba: float = 0.0
+    t_total: float = 0.0
+    work: int = 0  #: deterministic work count: matches + RANSAC iterations + optimiser iterations
+    frames_since_lost: int = 0
+    keyframe: bool = False
+    ref_keyframe: int = -1
+    relocalized: bool = False
+    pose_source: str = PoseSource.NONE.value
+    odom_fitness: float = float("nan")
+    valid_depth_pct: float = 0.0
+    reason: str = ""
+    rel_pose: np.ndarray | None = field(default=None, repr=False)  #: T_kf_c, follows the keyframe's refinement
+
+    @property
+    def tracked(self) -> bool:
+        return self.state == TrackingState.TRACKED.value
+
+
+CSV_COLUMNS = ["index", "timestamp", "state", "tx", "ty", "tz", "qx", "qy", "qz", "qw", "n_keypoints",
+               "n_matches", "n_inliers", "t_features", "t_matching", "t_pnp", "t_odometry", "t_ba", "t_total",
+               "work", "frames_since_lost", "keyframe", "ref_keyframe", "relocalized", "pose_source",
+               "odom_fitness", "valid_depth_pct", "reason"]
+
+
+def record_row(rec: FrameRecord) -> dict:
+    from scipy.spatial.transform import Rotation
+
+    row = {k: getattr(rec, k) for k in CSV_COLUMNS if hasattr(rec, k)}
+    if rec.pose is not None:
+        t = rec.pose[:3, 3]
+        q = Rotation.from_matrix(rec.pose[:3, :3]).as_quat()
+        row.update(tx=f"{t[0]:.6f}", ty=f"{t[1]:.6f}", tz=f"{t[2]:.6f}", qx=f"{q[0]:.6f}", qy=f"{q[1]:.6f}",
+                   qz=f"{q[2]:.6f}", qw=f"{q[3]:.6f}")
+    else:
+        row.update({k: "" for k in ("tx", "ty", "tz", "qx", "qy", "qz", "qw")})
+    row["timestamp"] = f"{rec.timestamp:.6f}"
+    for k in ("t_features", "t_matching", "t_pnp", "t_odometry", "t_ba", "t_total"):
+        row[k] = f"{getattr(rec, k):.5f}"
+    row["odom_fitness"] = f"{rec.odom_fitness:.4f}"
+    row["valid_depth_pct"] = f"{rec.valid_depth_pct:.1f}"
+    row["keyframe"] = int(rec.keyframe)
+    row["relocalized"] = int(rec.relocalized)
+    return row
+
+
+@dataclass
+class SlamResult:
+    records: list[FrameRecord]
+    timestamps: np.ndarray
+    poses: np.ndarray  #: (N, 4, 4), one per input frame; LOST frames hold the last tracked pose
+    tracked: np.ndarray  #: (N,) bool
+    n_keyframes: int
+    keyframe_indices: list[int] = field(default_factory=list)
+    metrics: dict = field(default_factory=dict)
+
+    @property
+    def fps(self) -> float:
+        total = sum(r.t_total for r in self.records)
+        return len(self.records) / total if total > 0 else float("nan")
+
+
+class Slam:
+    """Online RGB-D SLAM: feed frames in order with :meth:`process`, read :meth:`result` at any time."""
+
+    def __init__(self, camera: Camera, config: SlamConfig | None = None):
+        self.camera = camera
+        self.config = config or SlamConfig()
+        c = self.config
+        self.extractor = make_extractor(c.features, top_k=c.top_k, threshold=c.threshold,
+                                        num_threads=c.num_threads)
+        self.odometry = None
+        if c.use_odometry:
+            from advslam.slam.odometry import RgbdOdometry
+
+            self.odometry = RgbdOdometry(camera, scale=c.odom_scale, iterations=c.odom_iterations,
+                                         min_fitness=c.odom_min_fitness)
+        self.machine = TrackingStateMachine(c.min_inliers, c.weak_inliers, c.agree_dt, c.agree_dr)
+        self.map = Map()
+        self.records: list[FrameRecord] = []
+        self.ref: Keyframe | None = None
+        self._last_tracked: list[int] = []  # record indices of the last two tracked frames
+
+    # ------------------------------------------------------------------ helpers
+    def _match(self, d0: np.ndarray, d1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        c = self.config
+        return match_descriptors(d0, d1, ratio=c.ratio, min_similarity=c.min_similarity,
+                                 max_hamming=c.max_hamming)
+
+    def world_pose(self, rec: FrameRecord) -> np.ndarray:
+        """A tracked record's current pose: its keyframe's (refined) pose times its relative pose."""
+        return self.map.keyframe(rec.ref_keyframe).T_wc @ rec.rel_pose
+
+    def _predicted_pose(self) -> np.ndarray:
+        """Constant-velocity prediction from the last two tracked frames (the last pose if only one)."""
+        poses = [self.world_pose(self.records[i]) for i in self._last_tracked]
+        if len(poses) == 2 and self.records[self._last_tracked[1]].index - self.records[self._last_tracked[0]].index == 1:
+            return poses[1] @ (np.linalg.inv(poses[0]) @ poses[1])
+        return poses[-1]
+
+    def _check_frame(self, frame: Frame) -> None:
+        h, w = self.camera.height, self.camera.width
+        if frame.rgb is None or frame.rgb.shape[:2] != (h, w) or frame.depth is None or frame.depth.shape != (h, w):
+            raise SlamError(f"frame {frame.index} ({frame.rgb_path}): rgb {getattr(frame.rgb, 'shape', None)} / "
+                            f"depth {getattr(frame.depth, 'shape', None)} do not match camera "
+                            f"{self.camera.name} ({w}x{h})")
+
+    # ------------------------------------------------------------------ per frame
+    def process(self, frame: Frame) -> FrameRecord:
+        """Track one frame (online) and return its record."""
+        t0 = time.perf_counter()
+        self._check_frame(frame)
+        c = self.config
+        rec = FrameRecord(index=frame.index, timestamp=float(frame.timestamp))
+        t = time.perf_counter()
+        feats = self.extractor(frame.rgb)
+        rec.t_features = time.perf_counter() - t
+        rec.n_keypoints = len(feats)
+        depth_ok = np.isfinite(frame.depth) & (frame.depth > 0)
+        rec.valid_depth_pct = 100.0 * float(depth_ok.mean())
+        has_depth = rec.valid_depth_pct >= 100.0 * c.min_valid_depth
+        uv = undistort_points(self.camera, feats.keypoints)
+        z = sample_depth(frame.depth, feats.keypoints) if has_depth else np.zeros(len(feats))
+
+        if self.ref is None:
+            self._initialize(frame, rec, feats, uv, z, has_depth)
+        elif self.machine.state is TrackingState.LOST:
+            self._relocalize(frame, rec, feats, uv, z, has_depth)
+        else:
+            self._track(frame, rec, feats, uv, z, has_depth)
+        rec.t_total = time.perf_counter() - t0
+        self.records.append(rec)
+        if rec.tracked:
+            self._last_tracked = (self._last_tracked + [len(self.records) - 1])[-2:]
+        return rec
+
+    def _depth_msg(self, rec: FrameRecord) -> str:
+        return (f"only {rec.valid_depth_pct:.1f}% of pixels have valid depth "
+                f"(< {100 * self.config.min_valid_depth:.0f}%)")
+
+    def _initialize(self, frame, rec, feats, uv, z, has_depth) -> None:
+        n_depth = int((z > 0).sum())
+        if not has_depth or n_depth < self.config.min_init_points:
+            why = self._depth_msg(rec) if not has_depth else \
+                f"{n_depth} keypoints with depth (< {self.config.min_init_points}) to start the map"
+            if not has_depth:
+                logger.warning("frame %d: cannot initialise: %s", frame.index, why)
+            d = self.machine.commit(TrackingState.LOST, PoseSource.NONE, why)
+            self._fill_decision(rec, d)
+            return
+        T = np.eye(4)
+        kf = self._insert_keyframe(frame, rec, feats, uv, z, T, {}, self._prepare(frame))
+        d = self.machine.commit(TrackingState.TRACKED, PoseSource.PNP, "map initialised")
+        self._fill_decision(rec, d)
+        self._set_pose(rec, kf, T)
+        rec.keyframe = True
+        logger.debug("initialised the map at frame %d with %d landmarks", frame.index, len(self.map.landmarks))
+
+    def _prepare(self, frame: Frame):
+        if self.odometry is None:
+            return None
+        return self.odometry.prepare(frame.rgb, frame.depth)
+
+    def _fill_decision(self, rec: FrameRecord, d) -> None:
+        rec.state = d.state.value
+        rec.pose_source = d.source.value
+        rec.frames_since_lost = d.frames_since_lost
+        rec.reason = d.reason
+
+    def _set_pose(self, rec: FrameRecord, kf: Keyframe, T_wc: np.ndarray) -> None:
+        rec.pose = T_wc
+        rec.ref_keyframe = kf.id
+        rec.rel_pose = np.linalg.inv(kf.T_wc) @ T_wc
+
+    def _pnp_against(self, feats: Features, uv: np.ndarray, ids: np.ndarray, P: np.ndarray, D: np.ndarray, rec):
+        t = time.perf_counter()
+        i_cur, i_lm = self._match(feats.descriptors, D)
+        rec.t_matching += time.perf_counter() - t
+        rec.n_matches = max(rec.n_matches, len(i_cur))
+        rec.work += len(i_cur)
+        t = time.perf_counter()
+        pnp = solve_pnp(self.camera, P[i_lm], uv[i_cur], reproj_px=self.config.reproj_px,
+                        max_iters=self.config.ransac_iters, seed=self.config.seed)
+        rec.t_pnp += time.perf_counter() - t
+        rec.work += pnp.iterations
+        matches = {int(i_cur[k]): int(ids[i_lm[k]]) for k in pnp.inliers} if pnp.ok else {}
+        return pnp, matches
+
+    def _refine(self, rec, src, kf: Keyframe, T_init: np.ndarray):
+        """Odometry against ``kf`` from ``T_init``: (ok, T_wc)."""
+        t = time.perf_counter()
+        r = self.odometry.refine(src, kf.odo_image, np.linalg.inv(kf.T_wc) @ T_init)
+        rec.t_odometry += time.perf_counter() - t
+        rec.work += self.odometry.work
+        rec.odom_fitness = r.fitness
+        return r.ok, kf.T_wc @ r.T_target_source
+
+    def _track(self, frame, rec, feats, uv, z, has_depth) -> None:
+        c = self.config
+        ref = self.ref
+        pnp, matches = None, {}
+        if c.use_pnp:
+            local = self.map.local_keyframes(ref, c.local_keyframes)
+            ids, P, D = self.map.local_landmarks(local)
+            pnp, matches = self._pnp_against(feats, uv, ids, P, D, rec)
+        n_inl = len(matches)
+        rec.n_inliers = n_inl
+        src = self._prepare(frame) if (self.odometry is not None and has_depth) else None
+        odom_ok, T_odo = None, None
+        if src is not None:
+            T_init = pnp.T_wc if (pnp is not None and pnp.ok) else self._predicted_pose()
+            odom_ok, T_odo = self._refine(rec, src, ref, T_init)
+        dt = dr = float("inf")
+        if pnp is not None and pnp.ok and odom_ok:
+            dt, dr = pose_delta(pnp.T_wc, T_odo)
+        d = self.machine.update(Evidence(n_inl, c.use_pnp, odom_ok, dt, dr))
+        self._fill_decision(rec, d)
+        if d.state is TrackingState.LOST:
+            return
+        T = T_odo if d.source is PoseSource.ODOMETRY else pnp.T_wc
+        self._set_pose(rec, ref, T)
+        if has_depth and self._need_keyframe(ref, T, matches):
+            self._insert_keyframe(frame, rec, feats, uv, z, T, matches, src if src is not None else self._prepare(frame))
+
+    def _need_keyframe(self, ref: Keyframe, T: np.ndarray, matches: dict[int, int]) -> bool:
+        c = self.config
+        dt, dr = pose_delta(ref.T_wc, T)
+        if dt > c.kf_max_translation or dr > c.kf_max_rotation_deg:
+            return True
+        if not c.use_pnp:
+            return False
+        ref_lms = set(int(x) for x in ref.landmark_ids[ref.landmark_ids >= 0])
+        tracked = sum(1 for lid in matches.values() if lid in ref_lms)
+        if ref.baseline_tracked is None:
+            ref.baseline_tracked = tracked
+            return False
+        return tracked < c.kf_min_tracked_ratio * ref.baseline_tracked
+
+    def _insert_keyframe(self, frame, rec, feats, uv, z, T, matches, odo_image) -> Keyframe:
+        c = self.config
+        kf = Keyframe(id=len(self.map), frame_index=frame.index, timestamp=float(frame.timestamp), T_wc=T.copy(),
+                      features=feats, uv=uv, z=z, landmark_ids=np.full(len(feats), -1, np.int64),
+                      odo_image=odo_image)
+        self.map.keyframes.append(kf)
+        for kp, lid in matches.items():
+            if lid in self.map.landmarks:
+                self.map.observe(lid, kf, kp)
+        # Keypoints come sorted by score, so the first ones are the strongest.
+        new = np.flatnonzero((z > 0) & (kf.landmark_ids < 0))[: c.kf_max_new_landmarks]
+        if len(new):
+            pts = transform(T, backproject(self.camera, uv[new], z[new]))
+            for kp, p in zip(new, pts):
+                self.map.add_landmark(p, feats.descriptors[kp], kf, int(kp))
+        rec.keyframe = True
+        if c.use_ba and len(self.map) >= 2:
+            from advslam.slam.ba import bundle_adjust
+
+            t = time.perf_counter()
+            stats = bundle_adjust(self.map, self.camera, window=c.ba_window, max_iterations=c.ba_iterations)
+            rec.t_ba = time.perf_counter() - t
+            if stats is not None:
+                rec.work += stats.iterations
+                # This frame is the new keyframe: its record follows the refined pose.
+                rec.pose = kf.T_wc.copy()
+        self.ref = kf
+        if rec.pose is not None:
+            self._set_pose(rec, kf, kf.T_wc)
+        return kf
+
+    def _relocalize(self, frame, rec, feats, uv, z, has_depth) -> None:
+        c = self.config
+        best = (None, {}, None)
+        if len(feats) >= c.reloc_min_inliers:
+            for kf in reversed(self.map.keyframes[-c.reloc_max_keyframes:]):
+                obs = kf.observed()
+                if len(obs) < c.reloc_min_inliers:
+                    continue
+                ids = kf.landmark_ids[obs]
+                P = np.stack([self.map.landmarks[int(i)].position for i in ids])
+                pnp, matches = self._pnp_against(feats, uv, ids, P, kf.features.descriptors[obs], rec)
+                if len(matches) > len(best[1]):
+                    best = (kf, matches, pnp)
+        kf, matches, pnp = best
+        rec.n_inliers = len(matches)
+        if kf is None or len(matches) < c.reloc_min_inliers:
+            d = self.machine.commit(TrackingState.LOST, PoseSource.NONE,
+                                    f"relocalization: best keyframe gave {len(matches)} inliers "
+                                    f"(< {c.reloc_min_inliers})" if len(feats) else "no features")
+            self._fill_decision(rec, d)
+            return
+        T, source = pnp.T_wc, PoseSource.PNP
+        if self.odometry is not None and has_depth:
+            ok, T_odo = self._refine(rec, self._prepare(frame), kf, T)
+            if ok and self.machine.agree(Evidence(len(matches), True, ok, *pose_delta(T, T_odo))):
+                T, source = T_odo, PoseSource.ODOMETRY
+        d = self.machine.commit(TrackingState.TRACKED, source, f"relocalized on keyframe {kf.id} "
+                                f"(frame {kf.frame_index}) with {len(matches)} inliers")
+        self._fill_decision(rec, d)
+        rec.relocalized = True
+        self.ref = kf
+        self._set_pose(rec, kf, T)
+
+    # ------------------------------------------------------------------ output
+    def result(self) -> SlamResult:
+        n = len(self.records)
+        poses = np.tile(np.eye(4), (n, 1, 1))
+        tracked = np.array([r.tracked for r in self.records], dtype=bool)
+        last = None
+        for i, r in enumerate(self.records):
+            if r.tracked:
+                last = self.world_pose(r)
+            if last is not None:
+                poses[i] = last
+        first = int(np.argmax(tracked)) if tracked.any() else n
+        if first < n:
+            poses[:first] = poses[first]
+        return SlamResult(records=list(self.records), timestamps=np.array([r.timestamp for r in self.records]),
+                          poses=poses, tracked=tracked, n_keyframes=len(self.map),
+                          keyframe_indices=[kf.frame_index for kf in self.map.keyframes])
+
+
+def _timing_summary(records: list[FrameRecord]) -> dict:
+    keys = ("t_features", "t_matching", "t_pnp", "t_odometry", "t_ba", "t_total")
+    return {f"mean_{k}": float(np.mean([getattr(r, k) for r in records])) for k in keys}
+
+
+def run_slam(frames: Sequence[Frame] | Iterable[Frame], camera: Camera, config: SlamConfig | None = None,
+             out_dir: str | Path | None = None, gt_path: str | Path | None = None, progress: bool = True,
+             extra: dict | None = None) -> SlamResult:
+    """Run SLAM over ``frames``; with ``out_dir``, stream ``frames.csv`` and write ``trajectory.txt`` and
+    ``metrics.json``. ``gt_path`` defaults to the sequence's groundtruth when ``frames`` is a TumSequence."""
+    from advslam.provenance import atomic_write_json, provenance, sequence_checksum, sha256_file
+
+    config = config or SlamConfig()
+    if hasattr(frames, "__len__") and len(frames) < 2:
+        raise SlamError(f"the sequence has {len(frames)} frame(s); SLAM needs at least 2 "
+                        "(check --start / --max-frames)")
+    root = getattr(frames, "root", None)
+    if gt_path is None and getattr(frames, "groundtruth_path", None) is not None and frames.groundtruth_path.is_file():
+        gt_path = frames.groundtruth_path
+    slam = Slam(camera, config)
+    out = Path(out_dir) if out_dir is not None else None
+    fh = writer = None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        fh = open(out / "frames.csv", "w", newline="")
+        writer = csv.DictWriter(fh, fieldnames=CSV_COLUMNS)
+        writer.writeheader()
+    it = frames
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(frames, total=len(frames) if hasattr(frames, "__len__") else None, unit="frame",
+                  desc=f"slam[{config.features}]")
+    try:
+        for frame in it:
+            rec = slam.process(frame)
+            if writer is not None:
+                writer.writerow(record_row(rec))
+                fh.flush()  # a crash keeps the log so far
+            if progress:
+                it.set_postfix(state=rec.state[0], kf=len(slam.map), inl=rec.n_inliers, refresh=False)
+    finally:
+        if fh is not None:
+            fh.close()
+    result = slam.result()
+    if len(result.records) < 2:
+        raise SlamError(f"only {len(result.records)} frame(s) were processed; SLAM needs at least 2")
+    metrics: dict = {}
+    if gt_path is not None:
+        from evo.core.trajectory import PoseTrajectory3D
+
+        from advslam.eval.metrics import evaluate_trajectories, read_tum
+
+        est = PoseTrajectory3D(poses_se3=list(result.poses), timestamps=result.timestamps)
+        metrics.update(evaluate_trajectories(read_tum(gt_path), est, result.tracked))
+    metrics.update(fps=result.fps, n_keyframes=result.n_keyframes, n_frames_input=len(result.records),
+                   features=config.features, mode=config.mode, config=config.to_dict(),
+                   n_relocalizations=int(sum(r.relocalized for r in result.records)),
+                   **_timing_summary(result.records))
+    data = {}
+    if root is not None:
+        data["sequence"] = sequence_checksum(root)
+    if gt_path is not None:
+        data["groundtruth"] = sha256_file(gt_path)
+    metrics["provenance"] = provenance(params=config.to_dict(), data=data)
+    metrics.update(extra or {})
+    result.metrics = metrics
+    if out is not None:
+        from advslam.eval.metrics import write_tum
+
+        tmp = out / ".trajectory.txt.tmp"
+        write_tum(tmp, result.timestamps, list(result.poses))
+        os.replace(tmp, out / "trajectory.txt")
+        atomic_write_json(out / "metrics.json", metrics)
+    return result
