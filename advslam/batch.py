@@ -16,7 +16,8 @@ so a misspelt key is a :class:`ConfigError` before anything runs. Each job's exe
 ``<out>/notebooks/<name>.ipynb`` with the hash of (notebook source, parameters) in its metadata: a job
 whose executed notebook exists with the same hash is skipped, so an interrupted batch resumes where it
 stopped. Notebooks are executed into a temporary name and renamed on success, so a crash never leaves a
-half-written notebook under the final name (a failed one is kept as ``<name>.failed.ipynb``). The scraps
+half-written notebook under the final name (a failed one is kept as ``<name>.failed.ipynb``). Notebooks
+that declare ``figures_dir`` / ``runs_dir`` get ``<out>/figures/<name>`` / ``<out>/runs`` unless set. The scraps
 the notebooks glue (scrapbook) are collected into ``<out>/results.csv`` and ``<out>/results.json``.
 """
 
@@ -301,8 +302,10 @@ def download_sequences(names: Iterable[str], data_dir: str | Path) -> list[Path]
 
 def run_batch(params: str | Path, out: str | Path = "reports", *, scheduler: str | None = None,
               workers: int = 1, download: bool = False, data_dir: str | Path = "data", force: bool = False,
-              progress: bool = True, only: Iterable[str] | None = None) -> list[JobResult]:
-    """``advslam batch``: validate, (download), execute the jobs, collect the scraps; returns the results."""
+              progress: bool = True, only: Iterable[str] | None = None,
+              cwd: str | Path | None = None) -> list[JobResult]:
+    """``advslam batch``: validate, (download), execute the jobs, collect the scraps; returns the results.
+    Notebooks run in ``cwd`` (default: the current directory), which relative parameters refer to."""
     cfg = load_config(params, out)
     if download and cfg.download:
         download_sequences(cfg.download, data_dir)
@@ -313,7 +316,7 @@ def run_batch(params: str | Path, out: str | Path = "reports", *, scheduler: str
         if not jobs:
             raise ConfigError(f"--only {sorted(wanted)} matches no job of {cfg.path}; jobs: "
                               f"{[j.name for j in cfg.jobs]}")
-    results = run_jobs(jobs, out, scheduler=scheduler, workers=workers, force=force, progress=progress)
+    results = run_jobs(jobs, out, scheduler=scheduler, workers=workers, cwd=cwd, force=force, progress=progress)
     collect_results(cfg.jobs, out)
     atomic_write_json(Path(out) / "batch.json",
                       {"params_file": str(cfg.path), "params_sha256": sha256_file(cfg.path),

@@ -1,0 +1,127 @@
+"""Every notebook, executed with params/smoke.yaml by the batch runner; then its scraps, the report built
+from them, and ``pytest --nbval-lax`` on the executed notebooks (so plain ``python -m pytest`` covers nbval)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from advslam.batch import load_config, run_batch
+from advslam.report import write_report
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = ROOT / "params" / "smoke.yaml"
+SANITIZE = ROOT / "tests" / "nbval_sanitize.cfg"
+
+
+@pytest.fixture(scope="module")
+def executed(tmp_path_factory, shared) -> dict:
+    """Run the smoke batch once (serially, in-process papermill) and return results.json's jobs."""
+    shared("models/imagenet/mobilenet_v2_1.0_224_quant.tflite")  # the default surrogate
+    out = tmp_path_factory.mktemp("smoke")
+    results = run_batch(SMOKE, out, workers=0, progress=False, cwd=ROOT)
+    failed = {r.name: r.error for r in results if r.status == "failed"}
+    assert not failed, f"notebooks failed (executed copies in {out}/notebooks): {failed}"
+    jobs = json.loads((out / "results.json").read_text())["jobs"]
+    return {"out": out, "jobs": jobs}
+
+
+def _numbers(value):
+    if isinstance(value, dict):
+        for v in value.values():
+            yield from _numbers(v)
+    elif isinstance(value, list):
+        for v in value:
+            yield from _numbers(v)
+    elif isinstance(value, (int, float)) and not isinstance(value, bool):
+        yield value
+
+
+def _by_method(rows: list[dict]) -> dict[str, list[dict]]:
+    out: dict[str, list[dict]] = {}
+    for r in rows:
+        out.setdefault(r["method"], []).append(r)
+    return out
+
+
+def test_every_notebook_ran_and_glued_finite_numbers(executed) -> None:
+    jobs = executed["jobs"]
+    assert sorted(jobs) == sorted(j.name for j in load_config(SMOKE).jobs)
+    for name, entry in jobs.items():
+        assert entry["scraps"], f"{name} glued nothing"
+        nums = list(_numbers(entry["scraps"]))
+        assert nums and all(math.isfinite(v) for v in nums), f"{name}: non-finite scraps"
+        figs = list(Path(entry["parameters"]["figures_dir"]).glob("*.png"))
+        assert figs, f"{name} saved no figure"
+
+
+def test_quickstart_baseline_attack_and_control(executed) -> None:
+    s = executed["jobs"]["00_quickstart"]["scraps"]
+    assert s["sequence"] == "synthetic"
+    assert s["baseline_ate_m"] < 0.02  # the clean run on the synthetic sequence tracks well
+    assert s["baseline_untracked_pct"] == 0
+    rows = _by_method(s["quickstart"])
+    assert set(rows) == {"none", "fgsm", "noise"}
+    assert rows["fgsm"][0]["attacked_frac"] == 1.0 and rows["noise"][0]["attacked_frac"] == 1.0
+
+
+def test_schedules_attack_the_frames_they_should(executed) -> None:
+    jobs = executed["jobs"]
+    rate = _by_method(jobs["03_rate"]["scraps"]["rate"])
+    assert [r["rate"] for r in rate["fgsm"]] == ["1/2"]
+    assert rate["fgsm"][0]["attacked_frac"] == pytest.approx(0.5)  # 24 frames, F = 1/2
+    assert rate["noise"][0]["attacked_frac"] == pytest.approx(0.5)
+    t = jobs["04_time_adaptive"]["scraps"]
+    assert 0.0 <= t["fgsm_attacked_frac"] < 1.0  # frames 0 and 1 are never attacked
+    det = jobs["05_spatial"]["scraps"]["detection_stats"]
+    assert det["frames"] == 24 and det["detector"] == "oracle"
+    assert 0 < det["frames_with_detection_pct"] <= 100 and 0 < det["mean_box_area_pct"] < 100
+    spatial = _by_method(jobs["05_spatial"]["scraps"]["spatial"])
+    assert spatial["fgsm"][0]["attacked_frac"] == pytest.approx(det["frames_with_detection_pct"] / 100)
+
+
+def test_controls_stand_beside_every_attack(executed) -> None:
+    jobs = executed["jobs"]
+    for name, scrap in (("02_all_frames", "all_frames"), ("07_targeted", "targeted"), ("08_depth", "depth")):
+        rows = _by_method(jobs[name]["scraps"][scrap])
+        assert "none" in rows and "noise" in rows, name
+    all_frames = jobs["02_all_frames"]["scraps"]["all_frames"]
+    assert {r["surrogate"] for r in all_frames if r["method"] == "fgsm"} == {
+        "tflite:mobilenet_v2_1.0_224_quant", "random:mobilenetv2_100"}
+    transfer = jobs["09_transferability"]["scraps"]["transfer"]
+    assert {r["surrogate"] for r in transfer} == {"tflite:mobilenet_v2_1.0_224_quant", "random:mobilenetv2_100",
+                                                  "noise (control)"}
+    kp = jobs["06_features"]["scraps"]
+    assert kp["n_keypoints_clean"] > 0 and 0 <= kp["repeatability_fgsm"] <= 1
+    stats = {r["method"]: r for r in jobs["01_perturbations"]["scraps"]["perturbation_stats"] if r["eps"] == 0.05}
+    assert stats["fgsm"]["linf"] <= 0.05 + 1e-6 and stats["noise"]["linf"] <= 0.05 + 1e-6
+
+
+def test_report_tables_have_the_study_rows(executed) -> None:
+    out = executed["out"]
+    tables = write_report(out / "results.json", out)
+    t1 = tables["table1_ate"]
+    assert list(t1.index) == ["synthetic"] and list(t1.columns) == ["baseline", "eps=0.1"]
+    assert list(tables["table2_untracked"].index) == ["synthetic"]
+    assert list(tables["table1_noise_control"].columns) == ["noise eps=0.1"]
+    assert list(tables["table3_detections"].index) == ["synthetic"]
+    tr = tables["transfer_ate_increase"]
+    assert list(tr.columns) == ["orb"] and "noise (control)" in tr.index
+    readme = (out / "README.md").read_text()
+    assert "Table 1" in readme and "git:" in readme and (out / "tables" / "table1_ate.csv").is_file()
+
+
+def test_nbval_on_executed_notebooks(executed) -> None:
+    nbs = sorted(str(p) for p in (executed["out"] / "notebooks").glob("[0-9]*.ipynb")
+                 if not p.name.endswith(".failed.ipynb"))
+    assert len(nbs) == len(executed["jobs"])
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--nbval-lax",
+                           "--nbval-current-env", "--sanitize-with", str(SANITIZE), *nbs],
+                          cwd=ROOT, env=dict(os.environ), capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]
