@@ -54,8 +54,8 @@ MAX_DEPTH_M = 8.0
 #: Objects with fewer visible pixels than this get no box.
 MIN_BOX_PIXELS = 50
 #: The documented motion ranges (mean over a sequence), checked by the tests.
-SPEED_RANGE_MPS = (0.2, 0.45)
-ANGULAR_RANGE_DPS = (12.0, 28.0)
+SPEED_RANGE_MPS = (0.22, 0.4)
+ANGULAR_RANGE_DPS = (13.0, 25.0)
 
 #: The objects' COCO class names, in object-id order.
 CLASSES = ("tv", "laptop", "keyboard", "book", "cup", "bottle", "chair", "potted plant")
@@ -370,15 +370,19 @@ def _surface_uv(verts: np.ndarray, tris: np.ndarray, cylindrical: bool) -> np.nd
     p = verts[tris]  # (T, 3, 3)
     n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
     axis = np.argmax(np.abs(n), axis=1)
-    other = np.array([[1, 2], [0, 2], [0, 1]])[axis]  # (T, 2)
-    uv = np.take_along_axis(p, other[:, None, :].repeat(3, 1), axis=2)
+    sgn = np.sign(n[np.arange(len(n)), axis])[:, None]
+    x, y, z = p[..., 0], p[..., 1], p[..., 2]
+    # oriented so that print reads left to right, top down, seen from outside each face
+    u = np.select([axis[:, None] == 0, axis[:, None] == 1], [sgn * y, -sgn * x], x)
+    v = np.select([axis[:, None] == 2], [-sgn * y], -z)
+    uv = np.stack([u, v], axis=2)
     if cylindrical:
         side = axis != 2
         r = np.linalg.norm(p[..., :2], axis=2).mean(axis=1, keepdims=True)
-        ang = np.arctan2(p[..., 1], p[..., 0])
+        ang = np.arctan2(y, x)
         wrap = (ang.max(axis=1) - ang.min(axis=1)) > np.pi  # triangles straddling the seam
         ang = np.where(wrap[:, None] & (ang < 0), ang + 2 * np.pi, ang)
-        cyl = np.stack([ang * r, p[..., 2]], axis=2)
+        cyl = np.stack([ang * r, -z], axis=2)
         uv = np.where(side[:, None, None], cyl, uv)
     return uv.astype(np.float32)
 
@@ -499,46 +503,97 @@ def _build_scene(rng: np.random.Generator) -> list[_Part]:
 
 # -------------------------------------------------------------------------------------------- trajectory
 
+#: Mean speeds (over the first 10 s) each seed's hand-held wobble is scaled to; drawn per seed.
+_TARGET_SPEED_MPS = (0.27, 0.35)
+_TARGET_ANGULAR_DPS = (16.0, 22.0)
+_REFERENCE_TIMES = np.arange(300) / FPS
+
+
+def _sinusoids(rng: np.random.Generator, dims: int, n: int = 4) -> list[tuple[np.ndarray, ...]]:
+    """Seeded frequencies (0.2-0.6 Hz), unit-sum amplitudes and phases of ``n`` sinusoids per dimension."""
+    out = []
+    for _ in range(dims):
+        a = rng.uniform(0.5, 1.0, n)
+        out.append((rng.uniform(0.2, 0.6, n), a / a.sum(), rng.uniform(0, 2 * np.pi, n)))
+    return out
+
+
+def _eval(waves: list[tuple[np.ndarray, ...]], t: np.ndarray) -> np.ndarray:
+    return np.stack([(a[:, None] * np.sin(2 * np.pi * f[:, None] * t[None] + ph[:, None])).sum(axis=0)
+                     for f, a, ph in waves], axis=1)
+
+
+def _look_at(pos: np.ndarray, target: np.ndarray, roll: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) camera-to-world poses looking from ``pos`` at ``target``, z up, rolled about the axis."""
+    fwd = target - pos
+    fwd /= np.linalg.norm(fwd, axis=1, keepdims=True)
+    right = np.cross(fwd, (0.0, 0.0, 1.0))
+    right /= np.linalg.norm(right, axis=1, keepdims=True)
+    down = np.cross(fwd, right)
+    c, s = np.cos(roll)[:, None], np.sin(roll)[:, None]
+    T = np.tile(np.eye(4), (len(pos), 1, 1))
+    T[:, :3, 0] = c * right + s * down
+    T[:, :3, 1] = -s * right + c * down
+    T[:, :3, 2] = fwd
+    T[:, :3, 3] = pos
+    return T
+
+
 def trajectory(times: np.ndarray, seed: int = 0) -> list[np.ndarray]:
     """Camera-to-world 4x4 poses (TUM camera frame: x right, y down, z forward) at ``times`` seconds.
 
-    A slow orbit around the table (radius ~1.25 m, height ~1.6 m) plus seeded low-frequency sinusoids on the
-    position, the look-at point and the roll, the way a hand-held Kinect wobbles.
+    A slow orbit around the table (radius 1.25 m, height 1.6 m, 0.09-0.13 rad/s) plus seeded low-frequency
+    sinusoids on the position, the look-at point and the roll, the way a hand-held Kinect wobbles. The
+    wobble amplitudes are scaled (on a fixed 10 s reference, so poses do not depend on ``times``) to give a
+    seeded mean speed of 0.27-0.35 m/s and 16-22 deg/s: three random phases alone would spread them 2x.
     """
     rng = np.random.default_rng([seed, 1])
-    t = np.asarray(times, np.float64)
-
-    def wobble(amp: float, n: int = 3) -> np.ndarray:
-        f = rng.uniform(0.15, 0.7, n)
-        a = amp * rng.uniform(0.5, 1.0, n) / np.sqrt(n)
-        ph = rng.uniform(0, 2 * np.pi, n)
-        return (a[:, None] * np.sin(2 * np.pi * f[:, None] * t[None] + ph[:, None])).sum(axis=0)
-
     theta0 = rng.uniform(0, 2 * np.pi)
-    omega = rng.choice([-1.0, 1.0]) * rng.uniform(0.09, 0.13)  # rad/s
-    theta = theta0 + omega * t + wobble(0.06)
-    radius = 1.25 + wobble(0.1)
-    pos = np.stack([radius * np.cos(theta), radius * np.sin(theta), 1.6 + wobble(0.1)], axis=1)
-    pos += np.stack([wobble(0.06), wobble(0.06), wobble(0.03)], axis=1)
-    target = np.stack([wobble(0.15), wobble(0.15), _TABLE_TOP + 0.08 + wobble(0.06)], axis=1)
-    roll = np.deg2rad(wobble(5.0))
-    poses = []
-    for p, q, r in zip(pos, target, roll):
-        fwd = (q - p) / np.linalg.norm(q - p)
-        right = np.cross(fwd, (0.0, 0.0, 1.0))
-        right /= np.linalg.norm(right)
-        down = np.cross(fwd, right)
-        R = np.stack([right, down, fwd], axis=1) @ Rotation.from_rotvec([0, 0, r]).as_matrix()
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = R, p
-        poses.append(T)
-    return poses
+    omega = rng.choice([-1.0, 1.0]) * rng.uniform(0.09, 0.13)
+    pos_w = _sinusoids(rng, 3)
+    look_w = _sinusoids(rng, 4)  # target x, y, z and roll
+    v_goal = rng.uniform(*_TARGET_SPEED_MPS)
+    w_goal = rng.uniform(*_TARGET_ANGULAR_DPS)
+    pos_amp = np.array([0.14, 0.14, 0.08])  # metres, relative weights per axis
+    look_amp = np.array([0.2, 0.2, 0.08, np.deg2rad(6.0)])
+
+    def poses(t: np.ndarray, kp: float, kl: float) -> np.ndarray:
+        theta = theta0 + omega * t
+        orbit = np.stack([1.25 * np.cos(theta), 1.25 * np.sin(theta), np.full_like(t, 1.6)], axis=1)
+        pos = orbit + kp * pos_amp * _eval(pos_w, t)
+        lk = kl * look_amp * _eval(look_w, t)
+        target = lk[:, :3] + (0.0, 0.0, _TABLE_TOP + 0.08)
+        return _look_at(pos, target, lk[:, 3])
+
+    def solve(stat: str, goal: float, make) -> float:
+        lo, hi = 0.0, 4.0  # bisection: the mean speed grows monotonically with the wobble scale
+        for _ in range(30):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if motion_statistics(_REFERENCE_TIMES, list(make(mid)))[stat] < goal else (lo, mid)
+        return 0.5 * (lo + hi)
+
+    kp = solve("mean_speed_mps", v_goal, lambda k: poses(_REFERENCE_TIMES, k, 1.0))
+    kl = solve("mean_angular_dps", w_goal, lambda k: poses(_REFERENCE_TIMES, kp, k))
+    return list(poses(np.asarray(times, np.float64), kp, kl))
 
 
-def motion_statistics(timestamps: np.ndarray, poses: list[np.ndarray]) -> dict[str, float]:
-    """Mean/max translational (m/s) and angular (deg/s) speed between consecutive poses, path length."""
+def motion_statistics(timestamps: np.ndarray, poses: list[np.ndarray],
+                      window_s: float | None = None) -> dict[str, float]:
+    """Mean/max translational (m/s) and angular (deg/s) speed between consecutive poses, path length.
+
+    ``window_s`` measures between poses at least that far apart instead (TUM's published speeds match
+    ``window_s=1.0``: at 100 Hz the motion-capture jitter inflates the angular speed of fr1_desk by half).
+    """
     ts = np.asarray(timestamps, np.float64)
     P = np.stack(poses)
+    if window_s:
+        keep = [0]
+        for i in range(1, len(ts)):
+            if ts[i] - ts[keep[-1]] >= window_s - 1e-9:
+                keep.append(i)
+        ts, P = ts[keep], P[keep]
+    if len(ts) < 2:
+        raise ValueError(f"motion statistics need two poses, got {len(ts)} (window_s={window_s})")
     dt = np.diff(ts)
     step = np.linalg.norm(np.diff(P[:, :3, 3], axis=0), axis=1)
     rel = np.einsum("nji,njk->nik", P[:-1, :3, :3], P[1:, :3, :3])  # R_i^T R_{i+1}
