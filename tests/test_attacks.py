@@ -45,6 +45,14 @@ def test_fgsm_equals_torchattacks(model, images):
     assert (ours != x).float().mean() > 0.9  # it did perturb
 
 
+def test_fgsm_single_pass_equals_prepare_then_loss(model, images):
+    x = to_tensor(images)
+    atk = FGSM(model, 0.1)
+    generic = atk.gradient(x, model.prepare(x)).sign().to(torch.int8)
+    assert torch.equal(atk.gradient_sign(x), generic)
+    assert atk.n_gradients == 2 * len(x)
+
+
 @pytest.mark.parametrize("targeted", [False, True])
 def test_pgd_equals_torchattacks(model, images, targeted):
     x = to_tensor(images)

@@ -9,10 +9,19 @@ from __future__ import annotations
 import logging
 
 import torch
+import torch.nn.functional as F
 
 from advslam.attacks.base import Attack
 
 logger = logging.getLogger(__name__)
+
+
+def _plain_classifier(surrogate: torch.nn.Module) -> bool:
+    """Whether the surrogate uses Classifier's own prepare and loss (not a subclass' override)."""
+    from advslam.attacks.surrogates import Classifier
+
+    t = type(surrogate)
+    return isinstance(surrogate, Classifier) and t.prepare is Classifier.prepare and t.loss is Classifier.loss
 
 
 class FGSM(Attack):
@@ -22,8 +31,23 @@ class FGSM(Attack):
         """sign(grad) as int8 in {-1, 0, 1}: independent of eps, so the bank stores it once per frame.
         Zero gradients (pixels the loss does not see) keep sign 0 and are left unperturbed."""
         self._check_input(x)
+        if target is None and _plain_classifier(self.surrogate):
+            return self._fused_untargeted_gradient(x).sign().to(torch.int8)
         ctx = self.surrogate.prepare(x.detach(), target)
         return self.gradient(x, ctx).sign().to(torch.int8)
+
+    def _fused_untargeted_gradient(self, x: torch.Tensor) -> torch.Tensor:
+        """prepare() + loss() in one forward pass. At x = x_clean the clean top-1 comes from the very logits
+        the loss differentiates, so the separate no-grad forward of ``prepare`` is redundant: a quarter of
+        FGSM's cost (forward ~ 1/3 of forward + backward). Only for the stock Classifier, whose prepare and
+        loss are known to be (top-1 of self(x), cross-entropy of self(x))."""
+        x = x.detach().requires_grad_(True)
+        with torch.enable_grad():
+            logits = self.surrogate(x)
+            loss = F.cross_entropy(logits, logits.detach().argmax(1), reduction="sum")
+            (grad,) = torch.autograd.grad(loss, x)
+        self.n_gradients += x.shape[0]
+        return grad
 
     def forward(self, x: torch.Tensor, target: torch.Tensor | None = None,
                 generator: torch.Generator | None = None) -> torch.Tensor:
