@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import nbformat
@@ -138,3 +139,40 @@ def test_half_written_notebooks_are_ignored(tmp_path: Path, nb_dir: Path) -> Non
     (res,) = run_batch(cfg.path, out, workers=0, progress=False)
     assert res.status == "done" and finished_key(final) == cfg.jobs[0].key
     assert not partial.exists()  # a killed batch's leftovers are cleaned up
+
+
+def test_report_pivots_scraps_into_the_study_tables(tmp_path: Path) -> None:
+    from advslam.report import write_report
+
+    def row(seq, method, eps, ate, untracked, seed=0):
+        return {"sequence": seq, "method": method, "eps": eps, "seed": seed, "ate_mean_origin_m": ate,
+                "untracked_pct": untracked}
+
+    jobs = {}
+    for seq, k in (("fr1_desk", 1.0), ("fr1_360", 2.0)):
+        rows = [row(seq, "none", 0.0, 0.01 * k, 0.0), row(seq, "fgsm", 0.05, 0.1 * k, 5.0),
+                row(seq, "fgsm", 0.15, 0.3 * k, 20.0)]
+        rows += [row(seq, "noise", 0.05, 0.01 * k + 0.001 * s, 0.0, seed=s) for s in range(3)]
+        jobs[f"02_{seq}"] = {"notebook": "02_all_frames", "parameters": {"sequence": "synthetic"},
+                             "scraps": {"all_frames": rows}}
+    jobs["05"] = {"notebook": "05_spatial", "parameters": {}, "scraps": {"detection_stats": {
+        "sequence": "fr1_desk", "detector": "darknet", "frames": 10, "frames_with_detection_pct": 40.0,
+        "mean_box_area_pct": 12.5, "mean_box_area_pct_detected": 31.25, "mean_detections": 0.6}}}
+    jobs["09"] = {"notebook": "09_transferability", "parameters": {}, "scraps": {"transfer": [
+        {"surrogate": s, "features": f, "ate_increase_m": v}
+        for s, f, v in (("tflite:m", "xfeat", 0.2), ("tflite:m", "orb", 0.1), ("noise (control)", "xfeat", 0.0))]}}
+    (tmp_path / "results.json").write_text(json.dumps({"jobs": jobs}))
+    tables = write_report(tmp_path / "results.json", tmp_path)
+    t1 = tables["table1_ate"]
+    assert list(t1.index) == ["fr1_360", "fr1_desk"]  # the study's order
+    assert list(t1.columns) == ["baseline", "eps=0.05", "eps=0.15"]
+    assert t1.loc["fr1_desk", "eps=0.15"] == pytest.approx(0.3) and t1.loc["fr1_360", "baseline"] == 0.02
+    assert tables["table2_untracked"].loc["fr1_360", "eps=0.15"] == 20.0
+    assert tables["table1_noise_control"].loc["fr1_desk", "noise eps=0.05"].endswith("(n=3)")
+    assert tables["table3_detections"].loc["fr1_desk", "frames_with_detection_pct"] == 40.0
+    tr = tables["transfer_ate_increase"]
+    assert tr.loc["tflite:m", "orb"] == 0.1 and math.isnan(tr.loc["noise (control)", "orb"])
+    md = (tmp_path / "tables" / "table1_ate.md").read_text().splitlines()
+    assert md[0] == "| sequence | baseline | eps=0.05 | eps=0.15 |" and len(md) == 4
+    readme = (tmp_path / "README.md").read_text()
+    assert "## Provenance" in readme and "git:" in readme
