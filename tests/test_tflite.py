@@ -50,6 +50,11 @@ def test_top1_agrees_with_tflite_runtime(shared, frames50, which):
         probs = torch.softmax(sur(q.float() / 255.0), dim=1).numpy()
     agreement = float((probs.argmax(1) == rt.argmax(1)).mean())
     assert agreement >= 0.9, f"{which}: top-1 agreement {agreement:.2f}"
+    # The runtime's uint8 softmax ties near-equal classes (its argmax then takes the lower index): counting a
+    # torch top-1 that is among the runtime's tied maxima, the two must agree on every frame but a rare one.
+    top = probs.argmax(1)
+    tie_aware = float((rt[np.arange(len(top)), top] == rt.max(1)).mean())
+    assert tie_aware >= 0.98, f"{which}: tie-aware top-1 agreement {tie_aware:.2f}"
     # The runtime's softmax is uint8 with step 1/256: the float replay must sit well inside that step.
     assert np.abs(probs - rt).mean() < 1e-3
 

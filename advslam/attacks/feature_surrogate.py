@@ -150,6 +150,8 @@ _ADAPTERS = {"xfeat": _XFeat, "aliked": _Aliked, "disk": _Disk}
 class FeatureSurrogate(Surrogate):
     """A local-feature network whose loss suppresses the clean keypoints and scrambles their descriptors."""
 
+    num_classes = None  # not a classifier: no logits, no targeted attacks
+
     def __init__(self, name: str, adapter: nn.Module, weights_id: str, top_k: int = 1024, border: int = 8):
         super().__init__()
         self.spec, self.weights_id, self.resolution = f"feature:{name}", weights_id, "native"
