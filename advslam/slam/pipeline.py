@@ -17,7 +17,7 @@ import dataclasses
 import logging
 import os
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -441,9 +441,11 @@ def _timing_summary(records: list[FrameRecord]) -> dict:
 
 def run_slam(frames: Sequence[Frame] | Iterable[Frame], camera: Camera, config: SlamConfig | None = None,
              out_dir: str | Path | None = None, gt_path: str | Path | None = None, progress: bool = True,
-             extra: dict | None = None) -> SlamResult:
+             extra: dict | None = None, on_record: Callable[[int, FrameRecord], None] | None = None) -> SlamResult:
     """Run SLAM over ``frames``; with ``out_dir``, stream ``frames.csv`` and write ``trajectory.txt`` and
-    ``metrics.json``. ``gt_path`` defaults to the sequence's groundtruth when ``frames`` is a TumSequence."""
+    ``metrics.json``. ``gt_path`` defaults to the sequence's groundtruth when ``frames`` is a TumSequence.
+    ``on_record(index, record)`` is called after each frame, before the next one is read (the online attack
+    schedules observe SLAM's per-frame time this way)."""
     from advslam.provenance import atomic_write_json, provenance, sequence_checksum, sha256_file
 
     config = config or SlamConfig()
@@ -470,6 +472,8 @@ def run_slam(frames: Sequence[Frame] | Iterable[Frame], camera: Camera, config: 
     try:
         for frame in it:
             rec = slam.process(frame)
+            if on_record is not None:
+                on_record(frame.index, rec)
             if writer is not None:
                 writer.writerow(record_row(rec))
                 fh.flush()  # a crash keeps the log so far
