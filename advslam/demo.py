@@ -5,8 +5,6 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-import pandas as pd
-
 from advslam.paths import shared_dir
 
 logger = logging.getLogger(__name__)
@@ -29,26 +27,24 @@ def default_surrogate() -> str:
 
 
 def run_demo(frames: int = 120, out: str | Path = "reports/demo", eps: float = 0.05,
-             progress: bool = True) -> pd.DataFrame:
-    """Baseline, FGSM (real MobileNetV2) and the noise control on the synthetic sequence; prints a table."""
-    from advslam.data.synth import ensure_synthetic
-    from advslam.experiment import AttackConfig, run_experiment
+             progress: bool = True) -> dict:
+    """Execute ``notebooks/00_quickstart`` with papermill (baseline, FGSM from the real MobileNetV2 and the
+    random-sign control on the synthetic sequence) and print the numbers it glued."""
+    import papermill as pm
+    import scrapbook as sb
 
-    seq = ensure_synthetic(frames=frames, seed=0)
-    out = Path(out)
-    surrogate = default_surrogate()
-    runs = {
-        "baseline": AttackConfig(),
-        f"fgsm eps={eps:g}": AttackConfig(method="fgsm", surrogate=surrogate, eps=eps),
-        f"noise eps={eps:g}": AttackConfig(method="noise", eps=eps, seed=0),
-    }
-    rows = []
-    for name, attack in runs.items():
-        res = run_experiment(seq, attack, out / attack.label, progress=progress)
-        m, s = res.metrics, res.run["summary"]
-        rows.append({"run": name, "ate_mean_origin_m": m["ate_mean_origin_m"],
-                     "ate_rmse_se3_m": m["ate_rmse_se3_m"], "untracked_pct": m["untracked_pct"],
-                     "median_inliers": s["median_inliers"], "fps": m.get("fps")})
-    table = pd.DataFrame(rows).set_index("run")
-    print(table.to_string(float_format=lambda v: f"{v:.4f}"))
-    return table
+    notebooks = Path(__file__).resolve().parents[1] / "notebooks"
+    out = Path(out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    executed = out / "00_quickstart.ipynb"
+    pm.execute_notebook(str(notebooks / "00_quickstart.ipynb"), str(executed), cwd=str(notebooks.parent),
+                        progress_bar=progress, kernel_name="python3",
+                        parameters={"sequence": "synthetic", "frames": frames, "eps": eps,
+                                    "runs_dir": str(out / "runs"), "figures_dir": str(out / "figures")})
+    scraps = {k: v.data for k, v in sb.read_notebook(str(executed)).scraps.items()
+              if not isinstance(v.data, (list, dict))}
+    width = max(map(len, scraps), default=0)
+    for k, v in scraps.items():
+        print(f"{k:{width}s}  {v:.4f}" if isinstance(v, float) else f"{k:{width}s}  {v}")
+    print(f"executed notebook: {executed}\nfigures: {out / 'figures'}")
+    return scraps
