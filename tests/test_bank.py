@@ -185,6 +185,8 @@ def test_bank_accepts_tum_frames(model, xyz_head, tmp_path):
     (lambda b, f: b.perturbation(f, "deepfool", 0.1), "'deepfool'"),
     (lambda b, f: b.perturbation(f.astype(np.float32), "fgsm", 0.1), "float32"),
     (lambda b, f: b.build([f], "fgsm", [], progress=False), "empty"),
+    (lambda b, f: b.perturbation(f, "noise", 0.1, blocks=4), "blocks"),
+    (lambda b, f: b.perturbation(f, "pgd", 0.1, decay=1.0), "decay"),
     (lambda b, f: b.build([f], "fgsm", [0.1, 3.0], progress=False), "eps=3.0"),
 ])
 def test_bad_bank_input(model, frames, tmp_path, call, match):

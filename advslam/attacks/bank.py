@@ -143,6 +143,9 @@ class PerturbationBank:
         """
         eps = check_eps(eps)
         if method == "noise":
+            unknown = set(options) - {"block", "channels"}
+            if unknown:
+                raise AttackError(f"noise takes the options block and channels, not {sorted(unknown)}")
             return sign_noise(rgb_uint8.shape[0], rgb_uint8.shape[1], eps, seed=frame_seed(seed, frame_index),
                               **options)
         (req,) = self._requests([(frame_index, rgb_uint8)], method, eps, steps=steps, alpha=alpha,
