@@ -49,7 +49,8 @@ class Surrogate(nn.Module):
     resolution: str = "native"
 
     def cache_key(self) -> str:
-        return sha256_json({"spec": self.spec, "weights": self.weights_id, "resolution": self.resolution})
+        return sha256_json({"spec": self.spec, "weights": self.weights_id, "resolution": self.resolution,
+                            "resize": "bilinear-antialias"})
 
     def prepare(self, x_clean: torch.Tensor, target: torch.Tensor | None = None) -> object:
         raise NotImplementedError
@@ -76,7 +77,9 @@ class Classifier(Surrogate):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.resolution == "resize" and tuple(x.shape[-2:]) != self.input_size:
-            x = F.interpolate(x, size=self.input_size, mode="bilinear", align_corners=False)
+            # Antialiased: a plain bilinear 640x480 -> 224 reads only ~61% of the pixels, leaving the rest
+            # with zero gradient (never perturbed); the antialias filter gives every pixel a gradient.
+            x = F.interpolate(x, size=self.input_size, mode="bilinear", align_corners=False, antialias=True)
         logits = self.net((x - self.mean) / self.std)
         if logits.ndim != 2 or logits.shape != (x.shape[0], self.num_classes):
             raise AttackError(f"surrogate {self.spec} returned logits of shape {tuple(logits.shape)}, expected "
