@@ -70,7 +70,7 @@ class SlamConfig:
     kf_max_translation: float = 0.10
     kf_max_rotation_deg: float = 10.0
     local_keyframes: int = 5
-    ba_window: int = 6
+    ba_window: int = 10
     ba_iterations: int = 10
     # relocalization
     reloc_min_inliers: int = 30
