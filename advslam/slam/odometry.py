@@ -68,8 +68,10 @@ class RgbdOdometry:
         g = cv2.remap(gray, self.map1, self.map2, cv2.INTER_LINEAR).astype(np.float32) * np.float32(1 / 255)
         d = cv2.remap(depth, self.map1, self.map2, cv2.INTER_NEAREST)
         d[(d < DEPTH_MIN) | (d > DEPTH_MAX)] = 0.0
+        # Open3D's hybrid term wants a 3-channel float colour image (it converts to intensity itself).
+        g3 = np.ascontiguousarray(np.repeat(g[..., None], 3, axis=2))
         Image = self._o3d.t.geometry.Image
-        return self._o3d.t.geometry.RGBDImage(Image(self._o3c.Tensor(np.ascontiguousarray(np.repeat(g[..., None], 3, axis=2)))),
+        return self._o3d.t.geometry.RGBDImage(Image(self._o3c.Tensor(g3)),
                                               Image(self._o3c.Tensor(np.ascontiguousarray(d))))
 
     def refine(self, source, target, init_T_target_source: np.ndarray) -> OdometryResult:

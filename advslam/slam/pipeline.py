@@ -195,6 +195,7 @@ class Slam:
         self.records: list[FrameRecord] = []
         self.ref: Keyframe | None = None
         self._last_tracked: list[int] = []  # record indices of the last two tracked frames
+        self._no_depth = 0
 
     # ------------------------------------------------------------------ helpers
     def _match(self, d0: np.ndarray, d1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -209,7 +210,8 @@ class Slam:
     def _predicted_pose(self) -> np.ndarray:
         """Constant-velocity prediction from the last two tracked frames (the last pose if only one)."""
         poses = [self.world_pose(self.records[i]) for i in self._last_tracked]
-        if len(poses) == 2 and self.records[self._last_tracked[1]].index - self.records[self._last_tracked[0]].index == 1:
+        a, b = (self.records[i] for i in self._last_tracked[-2:]) if len(poses) == 2 else (None, None)
+        if a is not None and b.index - a.index == 1:
             return poses[1] @ (np.linalg.inv(poses[0]) @ poses[1])
         return poses[-1]
 
@@ -234,6 +236,11 @@ class Slam:
         depth_ok = np.isfinite(frame.depth) & (frame.depth > 0)
         rec.valid_depth_pct = 100.0 * float(depth_ok.mean())
         has_depth = rec.valid_depth_pct >= 100.0 * c.min_valid_depth
+        if not has_depth:
+            self._no_depth += 1
+            if self._no_depth == 1 or self._no_depth % 50 == 0:
+                logger.warning("frame %d (%s): %s; tracking it by PnP only, no keyframe (%d such frame(s) so far)",
+                               frame.index, frame.depth_path, self._depth_msg(rec), self._no_depth)
         uv = undistort_points(self.camera, feats.keypoints)
         z = sample_depth(frame.depth, feats.keypoints) if has_depth else np.zeros(len(feats))
 
@@ -258,8 +265,6 @@ class Slam:
         if not has_depth or n_depth < self.config.min_init_points:
             why = self._depth_msg(rec) if not has_depth else \
                 f"{n_depth} keypoints with depth (< {self.config.min_init_points}) to start the map"
-            if not has_depth:
-                logger.warning("frame %d: cannot initialise: %s", frame.index, why)
             d = self.machine.commit(TrackingState.LOST, PoseSource.NONE, why)
             self._fill_decision(rec, d)
             return
@@ -335,7 +340,8 @@ class Slam:
         T = T_odo if d.source is PoseSource.ODOMETRY else pnp.T_wc
         self._set_pose(rec, ref, T)
         if has_depth and self._need_keyframe(ref, T, matches):
-            self._insert_keyframe(frame, rec, feats, uv, z, T, matches, src if src is not None else self._prepare(frame))
+            odo_image = src if src is not None else self._prepare(frame)
+            self._insert_keyframe(frame, rec, feats, uv, z, T, matches, odo_image)
 
     def _need_keyframe(self, ref: Keyframe, T: np.ndarray, matches: dict[int, int]) -> bool:
         c = self.config

@@ -1,0 +1,66 @@
+"""Frames per second of the whole SLAM pipeline (features, matching, PnP, odometry, BA) per front end.
+
+    python benchmarks/slam_fps.py [SEQ_DIR] [--frames N] [--features orb,xfeat,aliked,disk]
+
+Default sequence: the shared fr1_xyz head (640x480). Models are loaded and warmed up before timing; the time
+is the sum of the per-frame ``t_total`` (what ``Slam.process`` spends). Prints a per-stage profile per front
+end, and as its LAST line one JSON object ``{"orb": fps, "xfeat": fps, "aliked": fps, "disk": fps}``.
+The slow front ends (aliked, disk: ~0.7 s and ~3 s per frame for the CNN alone on 2 cores) run on fewer frames
+(``--slow-frames``) so the benchmark finishes in minutes; fps is a per-frame rate either way.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+
+import numpy as np
+
+STAGES = ("t_features", "t_matching", "t_pnp", "t_odometry", "t_ba")
+
+
+def main(argv: list[str] | None = None) -> int:
+    from advslam.data.tum import TumSequence
+    from advslam.paths import shared_dir
+    from advslam.slam.pipeline import Slam, SlamConfig
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("seq_dir", nargs="?", default=None)
+    ap.add_argument("--frames", type=int, default=150)
+    ap.add_argument("--slow-frames", type=int, default=30, help="frames for aliked and disk")
+    ap.add_argument("--features", default="orb,xfeat,aliked,disk")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    seq_dir = args.seq_dir
+    if seq_dir is None:
+        root = shared_dir()
+        if root is None:
+            ap.error("no SEQ_DIR given and ADVSLAM_SHARED is not set")
+        seq_dir = root / "data/tum/rgbd_dataset_freiburg1_xyz_head150"
+    out = {}
+    for name in args.features.split(","):
+        n = args.frames if name in ("orb", "xfeat") else args.slow_frames
+        seq = TumSequence(seq_dir, max_frames=n)
+        frames = list(seq)  # decode PNGs before timing: the benchmark measures the pipeline, not the disk
+        warm = Slam(seq.camera, SlamConfig(features=name))
+        for f in frames[:3]:
+            warm.process(f)
+        slam = Slam(seq.camera, SlamConfig(features=name))
+        slam.extractor = warm.extractor  # the warmed-up model
+        recs = [slam.process(f) for f in frames]
+        total = sum(r.t_total for r in recs)
+        out[name] = round(len(recs) / total, 2)
+        prof = {k[2:]: 1000 * float(np.mean([getattr(r, k) for r in recs])) for k in STAGES}
+        other = 1000 * total / len(recs) - sum(prof.values())
+        tracked = sum(r.tracked for r in recs)
+        print(f"{name}: {out[name]:.2f} fps over {len(recs)} frames ({tracked} tracked, {len(slam.map)} keyframes); "
+              "ms/frame " + " ".join(f"{k}={v:.1f}" for k, v in prof.items()) + f" other={other:.1f}",
+              flush=True)
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
