@@ -69,7 +69,12 @@ def resolve_sequence(spec: str, frames: int | None = None, data_dir: str | Path 
 
 def sequence_name(spec: str) -> str:
     """The short name tables use (``fr1_desk``, ``synthetic``, ...)."""
-    return Path(spec).name.replace("rgbd_dataset_freiburg", "fr") if "/" in spec else spec
+    if "/" not in spec:
+        return spec
+    path = Path(spec)
+    if path.parent.name == "synth" or (path / "synth.json").is_file():  # ensure_synthetic's cache layout
+        return "synthetic"
+    return path.name.replace("rgbd_dataset_freiburg", "fr")
 
 
 def resolve_surrogate(spec: str) -> str:
