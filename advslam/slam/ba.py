@@ -34,9 +34,14 @@ class BAStats:
     n_outliers: int
 
 
-def bundle_adjust(smap: Map, camera: Camera, window: int = 6, sigma_px: float = 1.0, huber_k: float = 1.345,
-                  max_iterations: int = 10, outlier_px: float = 4.0, min_depth_obs: int = 2) -> BAStats | None:
-    """Refine the last ``window`` keyframes' poses and their landmarks in place; None when too few."""
+def bundle_adjust(smap: Map, camera: Camera, window: int = 10, sigma_px: float = 1.0, huber_k: float = 1.345,
+                  max_iterations: int = 10, outlier_px: float = 4.0, min_obs: int = 2,
+                  max_landmarks: int = 500) -> BAStats | None:
+    """Refine the last ``window`` keyframes' poses and their landmarks in place; None when too few.
+
+    At most ``max_landmarks`` landmarks take part, those seen by most window keyframes first: a few hundred
+    well-observed points fix the poses as well as thousands do, at a fraction of the cost.
+    """
     import gtsam
     from gtsam.symbol_shorthand import L, X
 
@@ -48,8 +53,9 @@ def bundle_adjust(smap: Map, camera: Camera, window: int = 6, sigma_px: float = 
     for kf in kfs:
         lids.update(int(x) for x in kf.landmark_ids[kf.landmark_ids >= 0])
     # Only landmarks seen twice in the window constrain poses; the rest would just fit themselves.
-    lms = [smap.landmarks[i] for i in sorted(lids)
-           if sum(k in in_window for k in smap.landmarks[i].observations) >= min_depth_obs]
+    n_obs = {i: sum(k in in_window for k in smap.landmarks[i].observations) for i in lids}
+    chosen = sorted((i for i in lids if n_obs[i] >= min_obs), key=lambda i: (-n_obs[i], i))[:max_landmarks]
+    lms = [smap.landmarks[i] for i in sorted(chosen)]
     if not lms:
         return None
 
@@ -88,18 +94,22 @@ def bundle_adjust(smap: Map, camera: Camera, window: int = 6, sigma_px: float = 
     for lm in lms:
         lm.position = np.asarray(result.atPoint3(L(lm.id)), float)
 
-    # Drop observations the optimum still cannot explain (mismatches that survived RANSAC).
+    # Drop observations the optimum still cannot explain (mismatches that survived RANSAC), per keyframe.
     n_out = 0
+    by_kf: dict[int, list[tuple[int, int]]] = {}
     for lid, kid, kp in obs_list:
-        lm = smap.landmarks.get(lid)
-        if lm is None:
-            continue
+        by_kf.setdefault(kid, []).append((lid, kp))
+    for kid, obs in by_kf.items():
         kf = smap.keyframes[kid]
-        uv, z = project(camera, kf.T_wc, lm.position[None])
-        if not (z[0] > 0 and np.linalg.norm(uv[0] - kf.uv[kp]) < outlier_px
-                and abs(BF / z[0] - BF / kf.z[kp]) < outlier_px):
-            smap.remove_observation(lid, kid)
-            n_out += 1
+        lid_arr = np.array([o[0] for o in obs])
+        kp_arr = np.array([o[1] for o in obs])
+        uv, z = project(camera, kf.T_wc, np.stack([smap.landmarks[i].position for i in lid_arr]))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            bad = ~((z > 0) & (np.linalg.norm(uv - kf.uv[kp_arr], axis=1) < outlier_px)
+                    & (np.abs(BF / z - BF / kf.z[kp_arr]) < outlier_px))
+        for lid in lid_arr[bad]:
+            smap.remove_observation(int(lid), kid)
+        n_out += int(bad.sum())
     stats = BAStats(len(kfs), len(lms), graph.size(), int(opt.iterations()), float(e0), float(e1), n_out)
     logger.debug("BA: %s", stats)
     return stats

@@ -43,6 +43,7 @@ class Map:
         self.keyframes: list[Keyframe] = []
         self.landmarks: dict[int, Landmark] = {}
         self._next_landmark = 0
+        self.version = 0  #: bumped whenever landmark positions or observations change in bulk (BA)
 
     def __len__(self) -> int:
         return len(self.keyframes)

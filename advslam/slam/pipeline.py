@@ -72,6 +72,7 @@ class SlamConfig:
     local_keyframes: int = 5
     ba_window: int = 10
     ba_iterations: int = 10
+    ba_max_landmarks: int = 500
     # relocalization
     reloc_min_inliers: int = 30
     reloc_max_keyframes: int = 40
@@ -196,6 +197,7 @@ class Slam:
         self.ref: Keyframe | None = None
         self._last_tracked: list[int] = []  # record indices of the last two tracked frames
         self._no_depth = 0
+        self._local_cache: tuple | None = None  # (key, ids, positions, descriptors) of the local map
 
     # ------------------------------------------------------------------ helpers
     def _match(self, d0: np.ndarray, d1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -315,13 +317,20 @@ class Slam:
         rec.odom_fitness = r.fitness
         return r.ok, kf.T_wc @ r.T_target_source
 
+    def _local_map(self, ref: Keyframe):
+        """The local map's landmarks; it changes only when a keyframe is added, refined or relocalized to."""
+        key = (ref.id, len(self.map), self.map.version)
+        if self._local_cache is None or self._local_cache[0] != key:
+            local = self.map.local_keyframes(ref, self.config.local_keyframes)
+            self._local_cache = (key, *self.map.local_landmarks(local))
+        return self._local_cache[1:]
+
     def _track(self, frame, rec, feats, uv, z, has_depth) -> None:
         c = self.config
         ref = self.ref
         pnp, matches = None, {}
         if c.use_pnp:
-            local = self.map.local_keyframes(ref, c.local_keyframes)
-            ids, P, D = self.map.local_landmarks(local)
+            ids, P, D = self._local_map(ref)
             pnp, matches = self._pnp_against(feats, uv, ids, P, D, rec)
         n_inl = len(matches)
         rec.n_inliers = n_inl
@@ -377,8 +386,10 @@ class Slam:
             from advslam.slam.ba import bundle_adjust
 
             t = time.perf_counter()
-            stats = bundle_adjust(self.map, self.camera, window=c.ba_window, max_iterations=c.ba_iterations)
+            stats = bundle_adjust(self.map, self.camera, window=c.ba_window, max_iterations=c.ba_iterations,
+                                  max_landmarks=c.ba_max_landmarks)
             rec.t_ba = time.perf_counter() - t
+            self.map.version += 1
             if stats is not None:
                 rec.work += stats.iterations
                 # This frame is the new keyframe: its record follows the refined pose.
