@@ -42,26 +42,28 @@ def match_float(d0: np.ndarray, d1: np.ndarray, ratio: float = 0.9,
 
 def match_binary(d0: np.ndarray, d1: np.ndarray, ratio: float = 0.9,
                  max_hamming: int = 64) -> tuple[np.ndarray, np.ndarray]:
-    """Mutual nearest neighbours of binary descriptors under Hamming distance with a ratio test."""
+    """Nearest neighbours of binary descriptors under Hamming distance, ratio-tested and made one-to-one.
+
+    Mutuality is enforced by keeping, for each ``d1`` entry, only its closest ``d0`` query (ORB-SLAM's rule)
+    instead of a second brute-force pass in the other direction, which would double the cost.
+    """
     if len(d0) == 0 or len(d1) == 0:
         return _empty()
-    bf = cv2.BFMatcher(cv2.NORM_HAMMING)
-    fwd = bf.knnMatch(d0, d1, k=2)
-    back = np.full(len(d1), -1, np.int64)
-    for m in bf.match(d1, d0):
-        back[m.queryIdx] = m.trainIdx
-    i0, i1 = [], []
+    fwd = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(d0, d1, k=2)
+    best: dict[int, tuple[float, int]] = {}
     for ms in fwd:
         if not ms:
             continue
-        best = ms[0]
-        if best.distance > max_hamming or back[best.trainIdx] != best.queryIdx:
+        m = ms[0]
+        if m.distance > max_hamming or (len(ms) > 1 and m.distance >= ratio * ms[1].distance):
             continue
-        if len(ms) > 1 and best.distance >= ratio * ms[1].distance:
-            continue
-        i0.append(best.queryIdx)
-        i1.append(best.trainIdx)
-    return np.asarray(i0, np.int64), np.asarray(i1, np.int64)
+        prev = best.get(m.trainIdx)
+        if prev is None or m.distance < prev[0]:
+            best[m.trainIdx] = (m.distance, m.queryIdx)
+    i1 = np.fromiter(best.keys(), np.int64, len(best))
+    i0 = np.fromiter((v[1] for v in best.values()), np.int64, len(best))
+    order = np.argsort(i0)
+    return i0[order], i1[order]
 
 
 def match_descriptors(d0: np.ndarray, d1: np.ndarray, ratio: float = 0.9, min_similarity: float = 0.8,
