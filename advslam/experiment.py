@@ -243,7 +243,7 @@ def run_experiment(seq_dir: str | Path, attack: AttackConfig, out_dir: str | Pat
                           extra=extra, on_record=on_record)
         _write_attack_csv(tmp / "attack.csv", attack_rows)
         metrics = json.loads((tmp / "metrics.json").read_text())
-        summary = summarize(attack_rows, result, schedule)
+        summary = summarize(attack_rows, result)
         summary["gradients"] = perturb.gradients if perturb else 0
         run = {"params": params, "params_sha256": key, "label": attack.label, "summary": summary,
                "attacked_frames": list(getattr(schedule, "attacked", [])),
@@ -262,7 +262,7 @@ def _gt(seq: TumSequence) -> Path | None:
     return seq.groundtruth_path if seq.groundtruth_path.is_file() else None
 
 
-def summarize(rows: list[dict], result, schedule) -> dict:
+def summarize(rows: list[dict], result) -> dict:
     """Per-run summary numbers: attacked fraction, mean perturbation statistics, median inliers."""
     attacked = [r for r in rows if r["attacked"]]
     out: dict[str, Any] = {"n_frames": len(rows), "n_attacked": len(attacked),
