@@ -3,8 +3,11 @@
     python benchmarks/slam_fps.py [SEQ_DIR] [--frames N] [--features orb,xfeat,aliked,disk]
 
 Default sequence: the shared fr1_xyz head (640x480). Models are loaded and warmed up before timing; the time
-is the sum of the per-frame ``t_total`` (what ``Slam.process`` spends). Prints a per-stage profile per front
-end, and as its LAST line one JSON object ``{"orb": fps, "xfeat": fps, "aliked": fps, "disk": fps}``.
+is the sum of the per-frame ``t_total`` (what ``Slam.process`` spends) plus the wait for the last
+bundle adjustment, which by default runs in a worker process beside tracking (``--ba-inline``: in line).
+It times the live mode (``SlamConfig(deterministic=False)``: Open3D's odometry on every core, runs differ by
+thread timing); ``--deterministic`` times the study's bit-reproducible default. Prints a per-stage profile per
+front end, and as its LAST line one JSON object ``{"orb": fps, "xfeat": fps, "aliked": fps, "disk": fps}``.
 The slow front ends (aliked, disk: ~0.7 s and ~3 s per frame for the CNN alone on 2 cores) run on fewer frames
 (``--slow-frames``) so the benchmark finishes in minutes; fps is a per-frame rate either way.
 """
@@ -15,6 +18,7 @@ import argparse
 import json
 import logging
 import sys
+import time
 
 import numpy as np
 
@@ -31,6 +35,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=150)
     ap.add_argument("--slow-frames", type=int, default=30, help="frames for aliked and disk")
     ap.add_argument("--features", default="orb,xfeat,aliked,disk")
+    ap.add_argument("--deterministic", action="store_true",
+                    help="the study's bit-reproducible mode (SlamConfig's default: odometry on one thread); "
+                         "without it the benchmark runs the live mode, as on a robot (deterministic=False)")
+    ap.add_argument("--ba-inline", action="store_true",
+                    help="run bundle adjustment in the tracking thread (SlamConfig.ba_background=False)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     seq_dir = args.seq_dir
@@ -44,18 +53,23 @@ def main(argv: list[str] | None = None) -> int:
         n = args.frames if name in ("orb", "xfeat") else args.slow_frames
         seq = TumSequence(seq_dir, max_frames=n)
         frames = list(seq)  # decode PNGs before timing: the benchmark measures the pipeline, not the disk
-        warm = Slam(seq.camera, SlamConfig(features=name))
+        config = SlamConfig(features=name, ba_background=not args.ba_inline, deterministic=args.deterministic)
+        warm = Slam(seq.camera, config)
         for f in frames[:3]:
             warm.process(f)
-        slam = Slam(seq.camera, SlamConfig(features=name))
+        warm.finish()  # also starts the BA worker process before timing
+        slam = Slam(seq.camera, config)
         slam.extractor = warm.extractor  # the warmed-up model
         recs = [slam.process(f) for f in frames]
-        total = sum(r.t_total for r in recs)
+        t = time.perf_counter()
+        slam.finish()  # the last BA still in flight counts too
+        total = sum(r.t_total for r in recs) + time.perf_counter() - t
         out[name] = round(len(recs) / total, 2)
         prof = {k[2:]: 1000 * float(np.mean([getattr(r, k) for r in recs])) for k in STAGES}
         other = 1000 * total / len(recs) - sum(prof.values())
         tracked = sum(r.tracked for r in recs)
-        print(f"{name}: {out[name]:.2f} fps over {len(recs)} frames ({tracked} tracked, {len(slam.map)} keyframes); "
+        mode = "deterministic" if args.deterministic else "live"
+        print(f"{name} ({mode}): {out[name]:.2f} fps over {len(recs)} frames ({tracked} tracked, {len(slam.map)} keyframes); "
               "ms/frame " + " ".join(f"{k}={v:.1f}" for k, v in prof.items()) + f" other={other:.1f}",
               flush=True)
     print(json.dumps(out))

@@ -13,10 +13,10 @@ jobs:
     parameters: {sequence: fr1_xyz_head150, eps_list: [0.05, 0.15]}
   - notebook: 02_all_frames
     name: 02_all_frames_fr1_xyz_head150
-    parameters: {sequence: fr1_xyz_head150, eps_list: [0.01, 0.05, 0.1, 0.15, 0.2]}
+    parameters: {sequence: fr1_xyz_head150, eps_list: [0.005, 0.05, 0.1, 0.15, 0.3]}
   - notebook: 02_all_frames
     name: 02_all_frames_synthetic
-    parameters: {sequence: synthetic, eps_list: [0.01, 0.05, 0.1, 0.15, 0.2]}
+    parameters: {sequence: synthetic, eps_list: [0.005, 0.05, 0.1, 0.15, 0.3]}
   - notebook: 03_rate
     parameters: {sequence: fr1_xyz_head150}
   - notebook: 04_time_adaptive

@@ -16,19 +16,19 @@ jobs:
     parameters: {sequence: fr1_desk, eps_list: [0.05, 0.15]}
   - notebook: 02_all_frames
     name: 02_all_frames_fr1_360
-    parameters: {sequence: fr1_360, eps_list: [0.01, 0.05, 0.1, 0.15, 0.2]}
+    parameters: {sequence: fr1_360, eps_list: [0.005, 0.05, 0.1, 0.15, 0.3]}
   - notebook: 02_all_frames
     name: 02_all_frames_fr1_desk
-    parameters: {sequence: fr1_desk, eps_list: [0.01, 0.05, 0.1, 0.15, 0.2]}
+    parameters: {sequence: fr1_desk, eps_list: [0.005, 0.05, 0.1, 0.15, 0.3]}
   - notebook: 02_all_frames
     name: 02_all_frames_fr1_desk2
-    parameters: {sequence: fr1_desk2, eps_list: [0.01, 0.05, 0.1, 0.15, 0.2]}
+    parameters: {sequence: fr1_desk2, eps_list: [0.005, 0.05, 0.1, 0.15, 0.3]}
   - notebook: 02_all_frames
     name: 02_all_frames_fr1_floor
-    parameters: {sequence: fr1_floor, eps_list: [0.01, 0.05, 0.1, 0.15, 0.2]}
+    parameters: {sequence: fr1_floor, eps_list: [0.005, 0.05, 0.1, 0.15, 0.3]}
   - notebook: 02_all_frames
     name: 02_all_frames_fr1_room
-    parameters: {sequence: fr1_room, eps_list: [0.01, 0.05, 0.1, 0.15, 0.2]}
+    parameters: {sequence: fr1_room, eps_list: [0.005, 0.05, 0.1, 0.15, 0.3]}
   - notebook: 03_rate
     name: 03_rate_fr1_360
     parameters: {sequence: fr1_360}

@@ -92,6 +92,40 @@ def test_work_count_is_deterministic(head):
     assert works() == works()
 
 
+def test_runs_are_bit_identical(head):
+    """The default (deterministic) mode: the same frames give the same trajectory, BA worker included."""
+    def poses():
+        res = run_slam(head[:25], head.camera, SlamConfig(features="orb"), progress=False)
+        assert res.n_keyframes >= 3  # so background BAs were submitted and collected
+        return res.poses
+
+    np.testing.assert_array_equal(poses(), poses())
+
+
+def test_background_ba_solves_as_in_line(head):
+    """The worker process returns exactly what an in-process solve gives, and hands back its errors."""
+    from advslam.slam import ba
+
+    slam = Slam(head.camera, SlamConfig(features="orb", use_ba=False))
+    for f in head[:25]:
+        slam.process(f)
+    problem = ba.build_problem(slam.map, head.camera)
+    assert problem is not None and len(problem.kf_ids) >= 3 and len(problem.obs_lm) > 100
+    local = ba.solve(problem)
+    worker = ba._worker()
+    worker.send(problem)
+    remote = worker.receive()
+    np.testing.assert_array_equal(remote.poses, local.poses)
+    np.testing.assert_array_equal(remote.points, local.points)
+    assert remote.error_after < remote.error_before
+    np.testing.assert_allclose(remote.poses[0], problem.poses[0], atol=1e-6)  # the gauge keyframe stays put
+    worker.send("not a problem")
+    with pytest.raises(AttributeError):
+        worker.receive()
+    stats = ba.apply(slam.map, head.camera, problem, local)
+    assert stats.n_keyframes == len(problem.kf_ids) and stats.n_outliers < 0.1 * len(problem.obs_lm)
+
+
 def test_black_frames_go_lost_then_relocalize(head, tmp_path):
     frames = list(head[:45])
     black = range(15, 35)

@@ -3,19 +3,28 @@
 Each observation is one ``GenericStereoFactor3D``: the keypoint plus a virtual right-camera coordinate
 ``u_R = u_L - bf / z`` from its depth, which is how ORB-SLAM2 puts RGB-D depth into a reprojection error
 (one residual for the pixel, one that is in effect inverse depth). The loss is Huber. The oldest keyframe of
-the window is held fixed for gauge; keyframes outside the window are left out.
+the window is held (all but) fixed for gauge; keyframes outside the window are left out.
+
+A run is three steps so that the optimisation can leave the tracking thread: :func:`build_problem` copies the
+window out of the map as plain arrays, :func:`solve` optimises them (GTSAM only, no map; picklable in and out)
+and :func:`apply` writes the optimum back and drops the observations it cannot explain. :class:`BackgroundBA`
+runs :func:`solve` in a worker process, the way ORB-SLAM2 runs local mapping beside tracking. A thread would
+not do: GTSAM's Python binding holds the GIL while it optimises.
 """
 
 from __future__ import annotations
 
 import logging
+import os
+import pickle
+import struct
+import subprocess
+import sys
 from dataclasses import dataclass
 
 import numpy as np
 
-from advslam.data.camera import Camera
-from advslam.slam.geometry import project
-from advslam.slam.map import Map
+from advslam.errors import SlamError
 
 logger = logging.getLogger(__name__)
 
@@ -34,82 +43,235 @@ class BAStats:
     n_outliers: int
 
 
-def bundle_adjust(smap: Map, camera: Camera, window: int = 10, sigma_px: float = 1.0, huber_k: float = 1.345,
-                  max_iterations: int = 10, outlier_px: float = 4.0, min_obs: int = 2,
-                  max_landmarks: int = 500) -> BAStats | None:
-    """Refine the last ``window`` keyframes' poses and their landmarks in place; None when too few.
+@dataclass
+class BAProblem:
+    """One window as plain arrays: what :func:`solve` needs and nothing of the map."""
+
+    kf_ids: np.ndarray  #: (n,) keyframe ids, oldest (fixed) first
+    poses: np.ndarray  #: (n, 4, 4) T_wc
+    lm_ids: np.ndarray  #: (m,) landmark ids
+    points: np.ndarray  #: (m, 3) world positions
+    obs_lm: np.ndarray  #: (k,) index into lm_ids
+    obs_kf: np.ndarray  #: (k,) index into kf_ids
+    obs_kp: np.ndarray  #: (k,) keypoint index in its keyframe
+    obs_uvz: np.ndarray  #: (k, 3) undistorted u, v and depth
+    intrinsics: tuple[float, float, float, float]  #: fx, fy, cx, cy
+    sigma_px: float = 1.0
+    huber_k: float = 1.345
+    max_iterations: int = 10
+
+
+@dataclass
+class BASolution:
+    poses: np.ndarray
+    points: np.ndarray
+    iterations: int
+    error_before: float
+    error_after: float
+    n_factors: int
+
+
+def build_problem(smap, camera, window: int = 10, sigma_px: float = 1.0, huber_k: float = 1.345,
+                  max_iterations: int = 10, min_obs: int = 2, max_landmarks: int = 500) -> BAProblem | None:
+    """The last ``window`` keyframes of ``smap`` and their landmarks; None when too few to adjust.
 
     At most ``max_landmarks`` landmarks take part, those seen by most window keyframes first: a few hundred
     well-observed points fix the poses as well as thousands do, at a fraction of the cost.
     """
-    import gtsam
-    from gtsam.symbol_shorthand import L, X
-
     kfs = smap.keyframes[-window:]
     if len(kfs) < 2:
         return None
-    in_window = {kf.id for kf in kfs}
-    lids = set()
-    for kf in kfs:
-        lids.update(int(x) for x in kf.landmark_ids[kf.landmark_ids >= 0])
+    # A keyframe sees a landmark at most once, so counting ids over the window's keypoints counts observers.
+    seen = [kf.landmark_ids[kf.landmark_ids >= 0] for kf in kfs]
+    lids, n_obs = np.unique(np.concatenate(seen), return_counts=True)
     # Only landmarks seen twice in the window constrain poses; the rest would just fit themselves.
-    n_obs = {i: sum(k in in_window for k in smap.landmarks[i].observations) for i in lids}
-    chosen = sorted((i for i in lids if n_obs[i] >= min_obs), key=lambda i: (-n_obs[i], i))[:max_landmarks]
-    lms = [smap.landmarks[i] for i in sorted(chosen)]
-    if not lms:
+    lids, n_obs = lids[n_obs >= min_obs], n_obs[n_obs >= min_obs]
+    chosen = np.sort(lids[np.lexsort((lids, -n_obs))[:max_landmarks]])
+    if not len(chosen):
         return None
+    obs_lm, obs_kf, obs_kp = [], [], []
+    for i, kf in enumerate(kfs):
+        kp = np.flatnonzero(kf.landmark_ids >= 0)
+        kp = kp[np.isin(kf.landmark_ids[kp], chosen) & (kf.z[kp] > 0)]  # no depth: no right coordinate
+        obs_lm.append(np.searchsorted(chosen, kf.landmark_ids[kp]))
+        obs_kf.append(np.full(len(kp), i))
+        obs_kp.append(kp)
+    obs_kf_arr, obs_kp_arr = np.concatenate(obs_kf), np.concatenate(obs_kp)
+    uvz = np.concatenate([np.column_stack([kf.uv[kp], kf.z[kp]]) for kf, kp in zip(kfs, obs_kp)])
+    return BAProblem(
+        kf_ids=np.array([kf.id for kf in kfs]), poses=np.stack([kf.T_wc for kf in kfs]).astype(float),
+        lm_ids=chosen, points=np.stack([smap.landmarks[int(i)].position for i in chosen]).astype(float),
+        obs_lm=np.concatenate(obs_lm), obs_kf=obs_kf_arr, obs_kp=obs_kp_arr,
+        obs_uvz=uvz.astype(float), intrinsics=(camera.fx, camera.fy, camera.cx, camera.cy),
+        sigma_px=sigma_px, huber_k=huber_k, max_iterations=max_iterations)
 
-    K = gtsam.Cal3_S2Stereo(camera.fx, camera.fy, 0.0, camera.cx, camera.cy, BF / camera.fx)
-    noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(huber_k),
-                                           gtsam.noiseModel.Isotropic.Sigma(3, sigma_px))
+
+def solve(p: BAProblem) -> BASolution:
+    """Levenberg-Marquardt over the window; the first pose is held fixed."""
+    import gtsam
+    from gtsam.symbol_shorthand import L, X
+
+    fx, fy, cx, cy = p.intrinsics
+    K = gtsam.Cal3_S2Stereo(fx, fy, 0.0, cx, cy, BF / fx)
+    noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(p.huber_k),
+                                           gtsam.noiseModel.Isotropic.Sigma(3, p.sigma_px))
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
-    for kf in kfs:
-        values.insert(X(kf.id), gtsam.Pose3(kf.T_wc))
-    oldest = kfs[0]
-    graph.add(gtsam.NonlinearEqualityPose3(X(oldest.id), gtsam.Pose3(oldest.T_wc)))
-    obs_list = []
-    for lm in lms:
-        values.insert(L(lm.id), lm.position.astype(float))
-        for kid, kp in lm.observations.items():
-            if kid not in in_window:
-                continue
-            kf = smap.keyframes[kid]
-            u, v = kf.uv[kp]
-            z = kf.z[kp]
-            if z <= 0:
-                continue  # a keypoint without depth: no right coordinate (monocular factor omitted)
-            graph.add(gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(u, u - BF / z, v), noise, X(kid), L(lm.id), K))
-            obs_list.append((lm.id, kid, kp))
+    for i, T in enumerate(p.poses):
+        values.insert(X(i), gtsam.Pose3(T))
+    # Gauge: a very tight prior, not NonlinearEquality, whose hard constraint made each LM step ~5x dearer.
+    graph.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(p.poses[0]), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
+    for j, P in enumerate(p.points):
+        values.insert(L(j), P)
+    for j, i, (u, v, z) in zip(p.obs_lm, p.obs_kf, p.obs_uvz):
+        graph.add(gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(u, u - BF / z, v), noise, X(int(i)), L(int(j)), K))
     params = gtsam.LevenbergMarquardtParams()
-    params.setMaxIterations(max_iterations)
+    params.setMaxIterations(p.max_iterations)
     params.setRelativeErrorTol(1e-4)
     opt = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
     e0 = graph.error(values)
     result = opt.optimize()
-    e1 = graph.error(result)
+    return BASolution(poses=np.stack([result.atPose3(X(i)).matrix() for i in range(len(p.poses))]),
+                      points=np.stack([np.asarray(result.atPoint3(L(j)), float) for j in range(len(p.points))]),
+                      iterations=int(opt.iterations()), error_before=float(e0), error_after=float(graph.error(result)),
+                      n_factors=int(graph.size()))
 
-    for kf in kfs[1:]:
-        kf.T_wc = result.atPose3(X(kf.id)).matrix()
-    for lm in lms:
-        lm.position = np.asarray(result.atPoint3(L(lm.id)), float)
 
-    # Drop observations the optimum still cannot explain (mismatches that survived RANSAC), per keyframe.
+def apply(smap, camera, p: BAProblem, s: BASolution, outlier_px: float = 4.0) -> BAStats:
+    """Write the optimum into ``smap`` (the map must not have changed since :func:`build_problem`) and drop
+    the observations it still cannot explain: mismatches that survived RANSAC."""
+    from advslam.slam.geometry import project
+
+    for kid, T in zip(p.kf_ids[1:], s.poses[1:]):
+        smap.keyframes[int(kid)].T_wc = T
+    for lid, P in zip(p.lm_ids, s.points):
+        smap.landmarks[int(lid)].position = P
     n_out = 0
-    by_kf: dict[int, list[tuple[int, int]]] = {}
-    for lid, kid, kp in obs_list:
-        by_kf.setdefault(kid, []).append((lid, kp))
-    for kid, obs in by_kf.items():
-        kf = smap.keyframes[kid]
-        lid_arr = np.array([o[0] for o in obs])
-        kp_arr = np.array([o[1] for o in obs])
-        uv, z = project(camera, kf.T_wc, np.stack([smap.landmarks[i].position for i in lid_arr]))
+    for i, kid in enumerate(p.kf_ids):
+        sel = p.obs_kf == i
+        if not sel.any():
+            continue
+        uv, z = project(camera, s.poses[i], s.points[p.obs_lm[sel]])
+        meas = p.obs_uvz[sel]
         with np.errstate(divide="ignore", invalid="ignore"):
-            bad = ~((z > 0) & (np.linalg.norm(uv - kf.uv[kp_arr], axis=1) < outlier_px)
-                    & (np.abs(BF / z - BF / kf.z[kp_arr]) < outlier_px))
-        for lid in lid_arr[bad]:
-            smap.remove_observation(int(lid), kid)
+            bad = ~((z > 0) & (np.linalg.norm(uv - meas[:, :2], axis=1) < outlier_px)
+                    & (np.abs(BF / z - BF / meas[:, 2]) < outlier_px))
+        for lid in p.lm_ids[p.obs_lm[sel][bad]]:
+            smap.remove_observation(int(lid), int(kid))
         n_out += int(bad.sum())
-    stats = BAStats(len(kfs), len(lms), graph.size(), int(opt.iterations()), float(e0), float(e1), n_out)
+    smap.version += 1
+    stats = BAStats(len(p.kf_ids), len(p.lm_ids), s.n_factors, s.iterations, s.error_before, s.error_after, n_out)
     logger.debug("BA: %s", stats)
     return stats
+
+
+def bundle_adjust(smap, camera, window: int = 10, max_iterations: int = 10, max_landmarks: int = 500,
+                  **kwargs) -> BAStats | None:
+    """Refine the last ``window`` keyframes' poses and their landmarks in place, now; None when too few."""
+    p = build_problem(smap, camera, window=window, max_iterations=max_iterations, max_landmarks=max_landmarks,
+                      **kwargs)
+    return None if p is None else apply(smap, camera, p, solve(p))
+
+
+class _Worker:
+    """A ``python -m advslam.slam.ba`` child that solves pickled problems read from its stdin.
+
+    A plain subprocess rather than multiprocessing: spawn and forkserver re-import the parent's main module,
+    which breaks every user script without an ``if __name__ == "__main__"`` guard, and fork would copy the
+    parent's torch/OpenMP thread pools half-alive.
+    """
+
+    def __init__(self) -> None:
+        self.proc = subprocess.Popen([sys.executable, "-m", "advslam.slam.ba"], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE)
+
+    def send(self, obj) -> None:
+        _write(self.proc.stdin, obj)
+
+    def receive(self):
+        out = _read(self.proc.stdout)
+        if out is None:
+            raise SlamError(f"the bundle-adjustment worker (pid {self.proc.pid}) exited with code "
+                            f"{self.proc.wait()}; run with SlamConfig(ba_background=False) to see the error inline")
+        if isinstance(out, BaseException):
+            raise out
+        return out
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+
+def _write(stream, obj) -> None:
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    stream.write(struct.pack("<Q", len(data)) + data)
+    stream.flush()
+
+
+def _read(stream):
+    head = stream.read(8)
+    if len(head) < 8:
+        return None
+    return pickle.loads(stream.read(struct.unpack("<Q", head)[0]))
+
+
+_WORKER: _Worker | None = None
+
+
+def _worker() -> _Worker:
+    """One worker for the whole Python session (starting one costs about a second)."""
+    global _WORKER
+    if _WORKER is None or not _WORKER.alive():
+        _WORKER = _Worker()
+    return _WORKER
+
+
+class BackgroundBA:
+    """One bundle adjustment in flight at a time, in a worker process.
+
+    :meth:`submit` starts one on a window copied out of the map; :meth:`collect` waits for it and applies it.
+    The tracker collects at fixed points of the sequence (before the next keyframe changes the map, and at the
+    end), never "whenever it is done", so a run is the same however fast the worker is.
+    """
+
+    def __init__(self, smap, camera) -> None:
+        self.map, self.camera = smap, camera
+        self._pending: BAProblem | None = None
+
+    @property
+    def pending(self) -> bool:
+        return self._pending is not None
+
+    def submit(self, problem: BAProblem) -> None:
+        if self._pending is not None:
+            raise SlamError("collect() the running bundle adjustment before submitting another")
+        _worker().send(problem)
+        self._pending = problem
+
+    def collect(self) -> BAStats | None:
+        if self._pending is None:
+            return None
+        problem, self._pending = self._pending, None
+        return apply(self.map, self.camera, problem, _worker().receive())
+
+
+def _serve() -> None:
+    """The worker's loop: problem in, solution (or the exception) out, until stdin closes."""
+    stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
+    # Below the tracker in priority: a BA result is needed only at the next keyframe, a frame's is needed now.
+    os.nice(5)
+    # One core: GTSAM's TBB pool would otherwise spread over all of them and stall the tracker's OpenMP teams.
+    os.sched_setaffinity(0, {max(os.sched_getaffinity(0))})
+    sys.stdout = sys.stderr  # nothing but results may reach the pipe
+    while (problem := _read(stdin)) is not None:
+        try:
+            out = solve(problem)
+        except Exception as e:  # handed back to the tracker, which raises it
+            out = e
+        _write(stdout, out)
+
+
+if __name__ == "__main__":
+    # Serve from the imported module, not ``__main__``, so that results unpickle as advslam.slam.ba classes.
+    from advslam.slam.ba import _serve as serve
+
+    serve()

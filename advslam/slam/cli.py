@@ -20,6 +20,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-odometry", action="store_true", help="ablation: PnP only")
     p.add_argument("--no-ba", action="store_true", help="ablation: no bundle adjustment")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--live", action="store_true",
+                   help="faster, not bit-reproducible: the dense odometry on every core (deterministic=False)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_slam)
 
@@ -34,7 +36,7 @@ def _slam(args: argparse.Namespace) -> int:
         kw["odom_iterations"] = (20, 10, 5)  # without a PnP start the odometry needs Open3D's full pyramid
     config = SlamConfig(features=args.features, top_k=args.top_k, threshold=args.threshold,
                         use_pnp=not args.no_pnp, use_odometry=not args.no_odometry, use_ba=not args.no_ba,
-                        seed=args.seed, **kw)
+                        seed=args.seed, deterministic=not args.live, **kw)
     result = run_slam(seq, seq.camera, config, out_dir=args.out, progress=not args.no_progress)
     shown = {k: v for k, v in result.metrics.items() if k not in ("config", "provenance")}
     print(json.dumps(shown, indent=2, sort_keys=True, default=str))

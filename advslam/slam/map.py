@@ -87,14 +87,9 @@ class Map:
 
     def local_landmarks(self, kfs: list[Keyframe]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Ids, world positions and descriptors of the landmarks the keyframes observe (deduplicated)."""
-        ids: list[int] = []
-        seen: set[int] = set()
-        for kf in kfs:
-            for lid in kf.landmark_ids[kf.landmark_ids >= 0]:
-                lid = int(lid)
-                if lid not in seen:
-                    seen.add(lid)
-                    ids.append(lid)
+        all_ids = np.concatenate([kf.landmark_ids[kf.landmark_ids >= 0] for kf in kfs])
+        _, first = np.unique(all_ids, return_index=True)
+        ids = [int(i) for i in all_ids[np.sort(first)]]  # first-seen order, as the keyframes list them
         if not ids:
             return np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, kfs[0].features.descriptors.shape[1]),
                                                                     kfs[0].features.descriptors.dtype)

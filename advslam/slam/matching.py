@@ -1,7 +1,7 @@
 """Descriptor matching: mutual nearest neighbours with Lowe's ratio test and an absolute threshold.
 
 Float descriptors (L2-normalised) are compared by cosine similarity in one matrix product (torch, which uses
-the BLAS threads); ORB's binary descriptors by Hamming distance with OpenCV's brute-force matcher.
+the BLAS threads); ORB's binary descriptors by Hamming distance with OpenCV's brute-force distance.
 """
 
 from __future__ import annotations
@@ -46,24 +46,22 @@ def match_binary(d0: np.ndarray, d1: np.ndarray, ratio: float = 0.9,
 
     Mutuality is enforced by keeping, for each ``d1`` entry, only its closest ``d0`` query (ORB-SLAM's rule)
     instead of a second brute-force pass in the other direction, which would double the cost.
+    ``cv2.batchDistance`` gives the two nearest as arrays (BFMatcher.knnMatch's DMatch objects cost a third
+    more, in Python).
     """
     if len(d0) == 0 or len(d1) == 0:
         return _empty()
-    fwd = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(d0, d1, k=2)
-    best: dict[int, tuple[float, int]] = {}
-    for ms in fwd:
-        if not ms:
-            continue
-        m = ms[0]
-        if m.distance > max_hamming or (len(ms) > 1 and m.distance >= ratio * ms[1].distance):
-            continue
-        prev = best.get(m.trainIdx)
-        if prev is None or m.distance < prev[0]:
-            best[m.trainIdx] = (m.distance, m.queryIdx)
-    i1 = np.fromiter(best.keys(), np.int64, len(best))
-    i0 = np.fromiter((v[1] for v in best.values()), np.int64, len(best))
-    order = np.argsort(i0)
-    return i0[order], i1[order]
+    dist, idx = cv2.batchDistance(d0, d1, cv2.CV_32S, normType=cv2.NORM_HAMMING, K=2)
+    keep = dist[:, 0] <= max_hamming
+    if dist.shape[1] > 1:
+        keep &= dist[:, 0] < ratio * dist[:, 1]
+    i0 = np.flatnonzero(keep)
+    i1, d = idx[i0, 0].astype(np.int64), dist[i0, 0]
+    # One query per train entry: the closest, the lower query index on ties.
+    order = np.lexsort((i0, d))
+    _, first = np.unique(i1[order], return_index=True)
+    sel = np.sort(order[first])
+    return i0[sel].astype(np.int64), i1[sel]
 
 
 def match_descriptors(d0: np.ndarray, d1: np.ndarray, ratio: float = 0.9, min_similarity: float = 0.8,

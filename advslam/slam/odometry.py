@@ -32,7 +32,7 @@ class RgbdOdometry:
 
     def __init__(self, camera: Camera, scale: float = 0.5, iterations: tuple[int, ...] = (6, 4),
                  depth_outlier_trunc: float = 0.07, depth_huber_delta: float = 0.05,
-                 intensity_huber_delta: float = 0.1, min_fitness: float = 0.3):
+                 intensity_huber_delta: float = 0.1, min_fitness: float = 0.3, threads: int | None = None):
         import open3d as o3d
         import open3d.core as o3c
 
@@ -53,6 +53,9 @@ class RgbdOdometry:
         self._params = self.OD.OdometryLossParams(depth_outlier_trunc, depth_huber_delta, intensity_huber_delta)
         self.size = (w, h)
         self.scale = scale
+        #: Open3D threads for a refinement; 1 makes it bit-reproducible (its parallel reductions sum in
+        #: whatever order the threads finish, which moves a pose by ~1e-6 m run to run). None: Open3D's default.
+        self.threads = threads
 
     @property
     def work(self) -> int:
@@ -75,6 +78,10 @@ class RgbdOdometry:
                                               Image(self._o3c.Tensor(np.ascontiguousarray(d))))
 
     def refine(self, source, target, init_T_target_source: np.ndarray) -> OdometryResult:
+        utility = self._o3d.utility
+        before = utility.get_max_threads()
+        if self.threads is not None:
+            utility.set_max_threads(self.threads)
         try:
             r = self.OD.rgbd_odometry_multi_scale(
                 source, target, self._K_t, self._o3c.Tensor(np.asarray(init_T_target_source, np.float64)),
@@ -82,6 +89,8 @@ class RgbdOdometry:
         except RuntimeError as exc:  # Open3D raises when no pixel has a valid correspondence
             logger.debug("odometry failed: %s", exc)
             return OdometryResult(False, np.asarray(init_T_target_source), 0.0, float("inf"))
+        finally:
+            utility.set_max_threads(before)
         T = r.transformation.numpy().astype(np.float64)
         ok = bool(np.all(np.isfinite(T))) and r.fitness >= self.min_fitness
         return OdometryResult(ok, T, float(r.fitness), float(r.inlier_rmse))

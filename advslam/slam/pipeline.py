@@ -73,6 +73,11 @@ class SlamConfig:
     ba_window: int = 10
     ba_iterations: int = 10
     ba_max_landmarks: int = 500
+    #: run BA in a worker process beside tracking; its result is applied ``ba_lag_frames`` frames later (or
+    #: at the next keyframe, or at the end, whichever is first), so a run does not depend on the worker's
+    #: speed. False: BA runs in line, at insertion.
+    ba_background: bool = True
+    ba_lag_frames: int = 2
     # relocalization
     reloc_min_inliers: int = 30
     reloc_max_keyframes: int = 40
@@ -80,6 +85,10 @@ class SlamConfig:
     min_valid_depth: float = 0.05  #: fraction of pixels with depth needed to start or add keyframes
     min_init_points: int = 50
     num_threads: int | None = None
+    #: bit-identical runs: the dense odometry runs on one thread (its multi-threaded reductions are not
+    #: reproducible, and the tracker's decisions amplify 1e-6 m into 1e-3 m of ATE over a sequence).
+    #: False trades that for speed: about 8 ms a frame on 2 cores.
+    deterministic: bool = True
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -190,7 +199,7 @@ class Slam:
             from advslam.slam.odometry import RgbdOdometry
 
             self.odometry = RgbdOdometry(camera, scale=c.odom_scale, iterations=c.odom_iterations,
-                                         min_fitness=c.odom_min_fitness)
+                                         min_fitness=c.odom_min_fitness, threads=1 if c.deterministic else None)
         self.machine = TrackingStateMachine(c.min_inliers, c.weak_inliers, c.agree_dt, c.agree_dr)
         self.map = Map()
         self.records: list[FrameRecord] = []
@@ -198,6 +207,12 @@ class Slam:
         self._last_tracked: list[int] = []  # record indices of the last two tracked frames
         self._no_depth = 0
         self._local_cache: tuple | None = None  # (key, ids, positions, descriptors) of the local map
+        self._ba = None
+        self._ba_frame = 0  # record count when the BA in flight was submitted
+        if c.use_ba and c.ba_background:
+            from advslam.slam.ba import BackgroundBA
+
+            self._ba = BackgroundBA(self.map, camera)
 
     # ------------------------------------------------------------------ helpers
     def _match(self, d0: np.ndarray, d1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -231,6 +246,8 @@ class Slam:
         self._check_frame(frame)
         c = self.config
         rec = FrameRecord(index=frame.index, timestamp=float(frame.timestamp))
+        if self._ba is not None and self._ba.pending and len(self.records) - self._ba_frame >= c.ba_lag_frames:
+            self._collect_ba(rec)
         t = time.perf_counter()
         feats = self.extractor(frame.rgb)
         rec.t_features = time.perf_counter() - t
@@ -359,8 +376,7 @@ class Slam:
             return True
         if not c.use_pnp:
             return False
-        ref_lms = set(int(x) for x in ref.landmark_ids[ref.landmark_ids >= 0])
-        tracked = sum(1 for lid in matches.values() if lid in ref_lms)
+        tracked = int(np.isin(np.fromiter(matches.values(), np.int64, len(matches)), ref.landmark_ids).sum())
         if ref.baseline_tracked is None:
             ref.baseline_tracked = tracked
             return False
@@ -368,6 +384,12 @@ class Slam:
 
     def _insert_keyframe(self, frame, rec, feats, uv, z, T, matches, odo_image) -> Keyframe:
         c = self.config
+        if self._ba is not None and self._ba.pending:
+            # The previous keyframe's BA lands now, before this keyframe changes the map; the new keyframe's
+            # pose follows its reference keyframe's correction.
+            T_ref = self.ref.T_wc.copy()
+            if self._collect_ba(rec):
+                T = self.ref.T_wc @ np.linalg.inv(T_ref) @ T
         kf = Keyframe(id=len(self.map), frame_index=frame.index, timestamp=float(frame.timestamp), T_wc=T.copy(),
                       features=feats, uv=uv, z=z, landmark_ids=np.full(len(feats), -1, np.int64),
                       odo_image=odo_image)
@@ -383,21 +405,39 @@ class Slam:
                 self.map.add_landmark(p, feats.descriptors[kp], kf, int(kp))
         rec.keyframe = True
         if c.use_ba and len(self.map) >= 2:
-            from advslam.slam.ba import bundle_adjust
+            from advslam.slam.ba import build_problem, bundle_adjust
 
             t = time.perf_counter()
-            stats = bundle_adjust(self.map, self.camera, window=c.ba_window, max_iterations=c.ba_iterations,
-                                  max_landmarks=c.ba_max_landmarks)
-            rec.t_ba = time.perf_counter() - t
-            self.map.version += 1
-            if stats is not None:
-                rec.work += stats.iterations
-                # This frame is the new keyframe: its record follows the refined pose.
-                rec.pose = kf.T_wc.copy()
+            if self._ba is not None:
+                problem = build_problem(self.map, self.camera, window=c.ba_window, max_iterations=c.ba_iterations,
+                                        max_landmarks=c.ba_max_landmarks)
+                if problem is not None:
+                    self._ba.submit(problem)
+                    self._ba_frame = len(self.records)
+            else:
+                stats = bundle_adjust(self.map, self.camera, window=c.ba_window, max_iterations=c.ba_iterations,
+                                      max_landmarks=c.ba_max_landmarks)
+                if stats is not None:
+                    rec.work += stats.iterations
+            rec.t_ba += time.perf_counter() - t
         self.ref = kf
         if rec.pose is not None:
-            self._set_pose(rec, kf, kf.T_wc)
+            self._set_pose(rec, kf, kf.T_wc.copy())
         return kf
+
+    def _collect_ba(self, rec: FrameRecord) -> bool:
+        """Wait for the background BA and apply it; its time and iterations count to ``rec``."""
+        t = time.perf_counter()
+        stats = self._ba.collect()
+        rec.t_ba += time.perf_counter() - t
+        if stats is not None:
+            rec.work += stats.iterations
+        return stats is not None
+
+    def finish(self) -> None:
+        """Land the bundle adjustment still in flight (called by :meth:`result`)."""
+        if self._ba is not None and self._ba.pending and self.records:
+            self._collect_ba(self.records[-1])
 
     def _relocalize(self, frame, rec, feats, uv, z, has_depth) -> None:
         c = self.config
@@ -434,6 +474,7 @@ class Slam:
 
     # ------------------------------------------------------------------ output
     def result(self) -> SlamResult:
+        self.finish()
         n = len(self.records)
         poses = np.tile(np.eye(4), (n, 1, 1))
         tracked = np.array([r.tracked for r in self.records], dtype=bool)
