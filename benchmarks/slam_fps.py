@@ -57,7 +57,10 @@ def main(argv: list[str] | None = None) -> int:
         warm = Slam(seq.camera, config)
         for f in frames[:3]:
             warm.process(f)
-        warm.finish()  # also starts the BA worker process before timing
+        if config.use_ba and config.ba_background:
+            from advslam.slam.ba import _worker
+
+            _worker()  # start the BA worker process before timing, as the model is loaded before timing
         slam = Slam(seq.camera, config)
         slam.extractor = warm.extractor  # the warmed-up model
         recs = [slam.process(f) for f in frames]

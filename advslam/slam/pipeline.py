@@ -71,13 +71,15 @@ class SlamConfig:
     kf_max_rotation_deg: float = 10.0
     local_keyframes: int = 5
     ba_window: int = 10
-    ba_iterations: int = 10
+    ba_iterations: int = 5
     ba_max_landmarks: int = 500
     #: run BA in a worker process beside tracking; its result is applied ``ba_lag_frames`` frames later (or
     #: at the next keyframe, or at the end, whichever is first), so a run does not depend on the worker's
     #: speed. False: BA runs in line, at insertion.
     ba_background: bool = True
-    ba_lag_frames: int = 2
+    #: None: long enough for a BA (~70 ms on 2 cores) to finish beside tracking: 4 frames of the fast
+    #: classical front end (~40 ms each), 1 of a CNN front end (>= 100 ms). Shorter lags track better.
+    ba_lag_frames: int | None = None
     # relocalization
     reloc_min_inliers: int = 30
     reloc_max_keyframes: int = 40
@@ -97,6 +99,10 @@ class SlamConfig:
         if not (self.use_pnp or self.use_odometry):
             raise SlamError("use_pnp and use_odometry are both off: nothing would estimate a pose")
         self.odom_iterations = tuple(int(i) for i in self.odom_iterations)
+        if self.ba_lag_frames is None:
+            self.ba_lag_frames = 4 if self.features == "orb" else 1
+        if self.ba_lag_frames < 1:
+            raise SlamError(f"ba_lag_frames must be >= 1 (got {self.ba_lag_frames})")
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
