@@ -256,7 +256,7 @@ def transfer_table(results: dict, metric: str = "ate_increase_m") -> pd.DataFram
     return df.pivot_table(index="surrogate", columns="features", values=metric, aggfunc="mean")
 
 
-def _markdown(df: pd.DataFrame, digits: int = 4) -> str:
+def markdown_table(df: pd.DataFrame, digits: int = 4) -> str:
     # By hand: pandas' to_markdown needs `tabulate`, a dependency for ten lines of pipe table.
     if df.empty:
         return "_no results_\n"
@@ -296,8 +296,8 @@ def write_report(results_path: str | Path = "reports/results.json", out: str | P
     for name, (df, title) in tables.items():
         if not df.empty:
             atomic_write_text(tables_dir / f"{name}.csv", df.to_csv())
-            atomic_write_text(tables_dir / f"{name}.md", _markdown(df))
-        md.append(f"### {title}\n\n{_markdown(df)}")
+            atomic_write_text(tables_dir / f"{name}.md", markdown_table(df))
+        md.append(f"### {title}\n\n{markdown_table(df)}")
 
     figures = []
     for job, entry in sorted(results["jobs"].items()):

@@ -43,3 +43,11 @@ def _isolated_cache(tmp_path_factory):
     if "ADVSLAM_CACHE" not in os.environ:
         os.environ["ADVSLAM_CACHE"] = str(tmp_path_factory.mktemp("cache"))
     yield
+
+
+@pytest.fixture(scope="session")
+def model():
+    """A small random-weight classifier (speed; the attacks' arithmetic does not care about the weights)."""
+    from advslam.attacks.surrogates import load_surrogate
+
+    return load_surrogate("random:mobilenetv2_050", seed=0)

@@ -22,12 +22,6 @@ MOBILENET_V2 = "models/imagenet/mobilenet_v2_1.0_224_quant.tflite"
 
 
 @pytest.fixture(scope="module")
-def model():
-    """A small random-weight classifier (speed; the attacks' arithmetic does not care about the weights)."""
-    return load_surrogate("random:mobilenetv2_050", seed=0)
-
-
-@pytest.fixture(scope="module")
 def images():
     rng = np.random.default_rng(0)
     return rng.integers(0, 256, size=(2, 48, 64, 3), dtype=np.uint8)

@@ -18,11 +18,6 @@ from advslam.errors import AttackError
 
 
 @pytest.fixture(scope="module")
-def model():
-    return load_surrogate("random:mobilenetv2_050", seed=0)
-
-
-@pytest.fixture(scope="module")
 def frames():
     rng = np.random.default_rng(0)
     return [rng.integers(0, 256, size=(48, 64, 3), dtype=np.uint8) for _ in range(5)]

@@ -18,8 +18,7 @@ from advslam.errors import AttackError
 
 logger = logging.getLogger(__name__)
 
-#: The study's FGSM budgets (L-infinity, image range [0, 1]).
-STUDY_EPS = (0.005, 0.05, 0.10, 0.15, 0.30)
+from advslam.attacks import STUDY_EPS  # noqa: F401  (re-exported: the attacks' natural home for it)
 
 
 def check_eps(eps: float) -> float:

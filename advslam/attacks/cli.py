@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from advslam.attacks.base import STUDY_EPS
+from advslam.attacks import STUDY_EPS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
