@@ -32,23 +32,25 @@ COLUMNS = ("ate_mean_origin_m", "ate_rmse_se3_m", "untracked_pct", "median_inlie
 
 
 def grid(surrogate: str, detector: str) -> list[tuple[str, AttackConfig]]:
-    """(row, config) pairs; the noise control's seeds share a row."""
+    """(row, config) pairs: every FGSM row is followed by its random-sign control under the same schedule and
+    modality (three seeds sharing one row)."""
     g: list[tuple[str, AttackConfig]] = [("baseline", AttackConfig())]
+
+    def attack(name: str, **kw) -> None:
+        g.append((f"fgsm {name}", AttackConfig(method="fgsm", surrogate=surrogate, **kw)))
+        g.extend((f"noise {name}", AttackConfig(method="noise", seed=s, **kw)) for s in NOISE_SEEDS)
+
     for eps in STUDY_EPS:
-        g.append((f"fgsm all eps={eps:g}", AttackConfig(method="fgsm", surrogate=surrogate, eps=eps)))
-        for s in NOISE_SEEDS:
-            g.append((f"noise all eps={eps:g}", AttackConfig(method="noise", eps=eps, seed=s)))
+        attack(f"all eps={eps:g}", eps=eps)
     for eps in (0.10, 0.30):  # the random-weights control: same architecture, no ImageNet knowledge
         g.append((f"fgsm random-weights eps={eps:g}",
                   AttackConfig(method="fgsm", surrogate=RANDOM_SURROGATE, eps=eps)))
     for rate in ("1/2", "1/3"):
-        g.append((f"fgsm rate {rate} eps=0.1",
-                  AttackConfig(method="fgsm", surrogate=surrogate, eps=0.10, schedule="rate", rate=rate)))
-    g.append(("fgsm time eps=0.1", AttackConfig(method="fgsm", surrogate=surrogate, eps=0.10, schedule="time")))
-    g.append(("fgsm spatial eps=0.1", AttackConfig(method="fgsm", surrogate=surrogate, eps=0.10,
-                                                    schedule="spatial", detector=detector)))
+        attack(f"rate {rate} eps=0.1", eps=0.10, schedule="rate", rate=rate)
+    attack("time eps=0.1", eps=0.10, schedule="time")
+    attack("spatial eps=0.1", eps=0.10, schedule="spatial", detector=detector)
     for mod in ("depth", "rgbd"):
-        g.append((f"fgsm {mod} eps=0.05", AttackConfig(method="fgsm", surrogate=surrogate, eps=0.05, modality=mod)))
+        attack(f"{mod} eps=0.05", eps=0.05, modality=mod)
     return g
 
 

@@ -30,8 +30,10 @@ jobs:
   - notebook: 06_features
     parameters: {sequence: fr1_xyz_head150, frame_index: 30}
   - notebook: 07_targeted
-    parameters: {sequence: fr1_xyz_head150}
+    # PGD costs `steps` gradients a frame per eps: three budgets, 5 steps, surrogate at 224 px keep it ~15 min
+    parameters: {sequence: fr1_xyz_head150, eps_list: [0.05, 0.15, 0.3], steps: 5, resolution: resize}
   - notebook: 08_depth
-    parameters: {sequence: fr1_xyz_head150}
+    parameters: {sequence: fr1_xyz_head150, eps: 0.05}
   - notebook: 09_transferability
-    parameters: {sequence: fr1_xyz_head150}
+    # 60 frames: ALIKED and DISK track at ~1.5 and ~0.7 frames/s on 2 cores
+    parameters: {sequence: fr1_xyz_head150, frames: 60}
