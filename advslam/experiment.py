@@ -29,7 +29,7 @@ import numpy as np
 
 from advslam.data.tum import Frame, TumSequence
 from advslam.errors import ConfigError
-from advslam.provenance import atomic_write_json, provenance, sequence_checksum, sha256_json
+from advslam.provenance import atomic_write_json, provenance, sequence_checksum, sha256_json, umask_mode
 
 logger = logging.getLogger(__name__)
 
@@ -214,6 +214,7 @@ def run_experiment(seq_dir: str | Path, attack: AttackConfig, out_dir: str | Pat
 
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=out_dir.parent, prefix=f".{out_dir.name}.partial-"))
+    umask_mode(tmp)
     attack_rows: list[dict] = []
 
     def frames() -> Iterator[Frame]:

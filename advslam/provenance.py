@@ -83,11 +83,20 @@ def provenance(params: dict | None = None, data: dict[str, str] | None = None) -
     }
 
 
+def umask_mode(path: str | Path) -> None:
+    """Give a file or directory from ``tempfile.mkstemp/mkdtemp`` (created 0600/0700) the permissions an
+    ordinary ``open``/``mkdir`` would have, before it is renamed into place."""
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(path, (0o777 if os.path.isdir(path) else 0o666) & ~mask)
+
+
 def atomic_write_text(path: str | Path, text: str) -> None:
     """Write a file so that readers see either the old or the whole new content, never half."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    umask_mode(tmp)
     try:
         with os.fdopen(fd, "w") as fh:
             fh.write(text)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import csv
 import json
+import os
+import stat
 
 import cv2
 import numpy as np
@@ -30,6 +32,11 @@ def test_baseline_writes_all_outputs_and_is_reused(xyz_head, tmp_path):
     for f in ("trajectory.txt", "frames.csv", "metrics.json", "attack.csv", "run.json"):
         assert (out / f).is_file()
     assert res.metrics["n_frames"] == N and res.run["summary"]["n_attacked"] == 0
+    # Written atomically through temp files, yet with ordinary permissions (not mkdtemp's 0700).
+    mask = os.umask(0)
+    os.umask(mask)
+    assert stat.S_IMODE(out.stat().st_mode) == 0o777 & ~mask
+    assert stat.S_IMODE((out / "run.json").stat().st_mode) == 0o666 & ~mask
     again = run_experiment(xyz_head, AttackConfig(), out, **FAST)
     assert again.cached and again.metrics == res.metrics
     # Different parameters are a different run, not a cache hit.

@@ -39,7 +39,7 @@ from advslam.attacks.noise import sign_noise
 from advslam.attacks.pgd import DIFGSM, MIFGSM, PGD
 from advslam.errors import AttackError
 from advslam.paths import cache_dir
-from advslam.provenance import sha256_json
+from advslam.provenance import sha256_json, umask_mode
 
 logger = logging.getLogger(__name__)
 
@@ -278,6 +278,7 @@ class PerturbationBank:
                 "shape": list(req.rgb.shape), "checksum": _checksum(payload)}
         req.path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=req.path.parent, prefix=f".{req.path.name}.", suffix=".tmp")
+        umask_mode(tmp)
         try:
             with os.fdopen(fd, "wb") as fh:
                 np.savez(fh, meta=np.array(json.dumps(meta)), **payload)

@@ -38,7 +38,7 @@ from scipy.spatial.transform import Rotation
 import advslam
 from advslam.data.camera import Camera
 from advslam.errors import ConfigError, DataError
-from advslam.provenance import atomic_write_json, atomic_write_text, provenance
+from advslam.provenance import atomic_write_json, atomic_write_text, provenance, umask_mode
 
 logger = logging.getLogger(__name__)
 
@@ -813,7 +813,7 @@ def render_sequence(out_dir: str | Path, frames: int = 300, seed: int = 0, nthre
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
     try:
-        os.chmod(tmp, 0o755)
+        umask_mode(tmp)
         stats = _write(tmp, frames, seed, nthreads)
         meta = {"generator": "advslam.data.synth", "advslam": advslam.__version__, "params": params,
                 "classes": list(CLASSES), "motion": stats,
