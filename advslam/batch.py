@@ -23,6 +23,7 @@ the notebooks glue (scrapbook) are collected into ``<out>/results.csv`` and ``<o
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -177,9 +178,34 @@ def finished_key(path: Path) -> str | None:
     return meta.get(META_KEY, {}).get("params_sha256")
 
 
-def execute_job(job: Job, out: str | Path, cwd: str | Path, force: bool = False) -> JobResult:
-    """Execute one job with papermill (a Dask task; also callable directly). Never raises for a failing
-    notebook: the failure is returned, so one broken job does not stop the others."""
+#: Thread-pool sizes a notebook kernel inherits (torch/OpenMP, BLAS, OpenCV).
+THREAD_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "OPENCV_FOR_THREADS_NUM")
+
+
+@contextlib.contextmanager
+def _thread_env(threads: int | None):
+    """The kernel's thread pools sized to this job's share of the machine: N jobs each spinning up
+    all-core OpenMP pools on the same cores run several times slower than the same jobs one after another."""
+    if threads is None:
+        yield
+        return
+    saved = {k: os.environ.get(k) for k in THREAD_ENV}
+    os.environ.update({k: str(threads) for k in THREAD_ENV})
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def execute_job(job: Job, out: str | Path, cwd: str | Path, force: bool = False,
+                threads: int | None = None) -> JobResult:
+    """Execute one job with papermill (a Dask task; also callable directly), its kernel limited to
+    ``threads`` threads per pool when given. Never raises for a failing notebook: the failure is returned,
+    so one broken job does not stop the others."""
     import nbformat
     import papermill
 
@@ -192,8 +218,9 @@ def execute_job(job: Job, out: str | Path, cwd: str | Path, force: bool = False)
     failed = final.with_name(f"{final.stem}.failed.ipynb")
     t0 = time.perf_counter()
     try:
-        papermill.execute_notebook(str(job.notebook), str(tmp), parameters=job.parameters, kernel_name=KERNEL,
-                                   cwd=str(cwd), progress_bar=False, log_output=False)
+        with _thread_env(threads):
+            papermill.execute_notebook(str(job.notebook), str(tmp), parameters=job.parameters,
+                                       kernel_name=KERNEL, cwd=str(cwd), progress_bar=False, log_output=False)
         nb = nbformat.read(str(tmp), as_version=4)
         nb.metadata[META_KEY] = {"params_sha256": job.key, "job": job.name,
                                  "notebook": job.notebook.name, "parameters": job.parameters}
@@ -248,14 +275,17 @@ def run_jobs(jobs: list[Job], out: str | Path, *, scheduler: str | None = None, 
         from dask.distributed import Client, LocalCluster, as_completed
 
         cluster = None
+        # A local cluster shares this machine's cores among its workers; a remote one's workers are sized by
+        # whoever started them (`dask worker --nworkers`, and OMP_NUM_THREADS in their environment).
+        threads = None if scheduler is not None else max(1, len(os.sched_getaffinity(0)) // max(1, int(workers)))
         if scheduler is None:
             # One thread per process: the notebooks run torch and a Jupyter kernel, not GIL-free numpy.
             cluster = LocalCluster(n_workers=max(1, int(workers)), threads_per_worker=1, processes=True,
                                    dashboard_address=None)
         client = Client(scheduler or cluster)
         try:
-            futures = [client.submit(execute_job, job, out, cwd, force, key=f"nb-{job.name}-{job.key[:12]}",
-                                     pure=False) for job in jobs]
+            futures = [client.submit(execute_job, job, out, cwd, force, threads,
+                                     key=f"nb-{job.name}-{job.key[:12]}", pure=False) for job in jobs]
             for fut in as_completed(futures):
                 done(fut.result())
         finally:

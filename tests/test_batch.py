@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import nbformat
@@ -28,6 +29,7 @@ finals = sorted(p.name for p in Path(figures_dir).parents[1].joinpath("notebooks
 sb.glue("double", value * 2)
 sb.glue("rows", [{"value": value, "square": value * value}])
 sb.glue("finals_seen", finals)
+sb.glue("omp_threads", os.environ.get("OMP_NUM_THREADS", ""))
 """
 
 
@@ -103,6 +105,8 @@ def test_batch_skips_resumes_and_collects(tmp_path: Path, nb_dir: Path) -> None:
     assert list(results) == ["ok"]
     assert results["ok"]["scraps"]["double"] == 6
     assert results["ok"]["scraps"]["rows"] == [{"value": 3, "square": 9}]
+    # The kernel's thread pools are sized to the job's share of the machine (all of it for one worker).
+    assert results["ok"]["scraps"]["omp_threads"] == str(len(os.sched_getaffinity(0)))
     # While "ok" ran, its own executed notebook did not exist yet under the final name.
     assert "ok.ipynb" not in results["ok"]["scraps"]["finals_seen"]
     first_mtime = (nbs / "ok.ipynb").stat().st_mtime_ns

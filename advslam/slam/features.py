@@ -55,10 +55,12 @@ def _check_weights(path: Path | os.PathLike | str, what: str) -> Path:
 
 
 def set_torch_threads(n: int | None = None) -> None:
-    """Use every core we were given, but not more (oversubscription slows small convolutions)."""
+    """Use every core we were given, but not more (oversubscription slows small convolutions): ``n``, else
+    ``OMP_NUM_THREADS`` (a batch runner's share of the machine), else the cores this process may run on."""
     import torch
 
-    n = n or max(1, min(len(os.sched_getaffinity(0)), os.cpu_count() or 1))
+    env = os.environ.get("OMP_NUM_THREADS", "")
+    n = n or (int(env) if env.isdigit() and int(env) > 0 else 0) or max(1, len(os.sched_getaffinity(0)))
     if torch.get_num_threads() != n:
         torch.set_num_threads(n)
 
