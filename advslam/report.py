@@ -212,12 +212,18 @@ def _order(index: Iterable[str]) -> list[str]:
     return known + sorted(s for s in index if s not in STUDY_SEQUENCES)
 
 
-def eps_table(all_frames: pd.DataFrame, metric: str, method: str = "fgsm") -> pd.DataFrame:
-    """Study's Tables 1-2: sequence x (baseline, eps...) of ``metric`` for All-frames ``method``."""
+def eps_table(all_frames: pd.DataFrame, metric: str, method: str = "fgsm",
+              random_weights: bool = False) -> pd.DataFrame:
+    """Study's Tables 1-2: sequence x (baseline, eps...) of ``metric`` for All-frames ``method`` from the
+    attack's surrogate, or with ``random_weights`` from the random-weights control surrogate (never mixed)."""
     if all_frames.empty:
         return pd.DataFrame()
     base = all_frames[all_frames["method"] == "none"].groupby("sequence")[metric].mean().rename("baseline")
     att = all_frames[all_frames["method"] == method]
+    is_random = att["surrogate"] == surrogate_name(RANDOM_SURROGATE)
+    att = att[is_random] if random_weights else att[~is_random]
+    if att.empty:
+        return pd.DataFrame()
     piv = att.pivot_table(index="sequence", columns="eps", values=metric, aggfunc="mean")
     piv.columns = [f"eps={c:g}" for c in piv.columns]
     table = pd.concat([base, piv], axis=1)
@@ -284,6 +290,9 @@ def write_report(results_path: str | Path = "reports/results.json", out: str | P
                        "Table 1: mean ATE (m, origin-aligned) per sequence, FGSM All-frames vs ε"),
         "table1_noise_control": (control_table(all_frames, "ate_mean_origin_m"),
                                  "Table 1 control: random-sign noise of the same ε, over seeds"),
+        "table1_random_weights_control": (eps_table(all_frames, "ate_mean_origin_m", random_weights=True),
+                                          "Table 1 control: FGSM from the random-weights surrogate "
+                                          f"({RANDOM_SURROGATE})"),
         "table2_untracked": (eps_table(all_frames, "untracked_pct"),
                              "Table 2: % untracked frames, FGSM All-frames vs ε"),
         "table2_noise_control": (control_table(all_frames, "untracked_pct"),
