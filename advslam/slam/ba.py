@@ -17,6 +17,7 @@ from __future__ import annotations
 import logging
 import os
 import pickle
+import signal
 import struct
 import subprocess
 import sys
@@ -256,6 +257,9 @@ class BackgroundBA:
 
 def _serve() -> None:
     """The worker's loop: problem in, solution (or the exception) out, until stdin closes."""
+    # Ctrl-C (or a Jupyter kernel's interrupt/shutdown) reaches the whole process group; the tracker handles
+    # it, and this worker ends when the tracker's end of the pipe closes.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
     # Below the tracker in priority: a BA result is needed only at the next keyframe, a frame's is needed now.
     os.nice(5)
