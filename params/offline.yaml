@@ -1,6 +1,7 @@
 description: >
   The study's grid, offline: the shared 150 real frames of TUM fr1_xyz and the synthetic sequence, the study's
-  five eps, three noise seeds (sized for about 20 min on 2 cores with `--workers 2`).
+  five eps, three noise seeds. About 1.5 h on 2 cores with `--workers 2` (measured over interrupted runs
+  that reused each other's cache, not in one go); `python benchmarks/attack_grid.py` fills much of its cache.
 defaults:
   frames: 150
   features: xfeat
