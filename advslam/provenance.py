@@ -23,12 +23,13 @@ TRACKED_PACKAGES = ("numpy", "opencv-python-headless", "open3d", "torch", "torch
 
 @lru_cache(maxsize=1)
 def git_sha() -> str:
-    """The checkout's commit (with ``-dirty`` when it has uncommitted changes), or ``unknown``."""
+    """The checkout's commit (with ``-dirty`` when code or parameters have uncommitted changes; generated
+    ``reports/`` do not count), or ``unknown``."""
     root = Path(__file__).resolve().parents[1]
     try:
         sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
                              check=True, timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":!reports"], cwd=root,
                                capture_output=True, text=True, timeout=10).stdout.strip()
         return sha + ("-dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
