@@ -220,7 +220,8 @@ def eps_table(all_frames: pd.DataFrame, metric: str, method: str = "fgsm",
         return pd.DataFrame()
     base = all_frames[all_frames["method"] == "none"].groupby("sequence")[metric].mean().rename("baseline")
     att = all_frames[all_frames["method"] == method]
-    is_random = att["surrogate"] == surrogate_name(RANDOM_SURROGATE)
+    is_random = (att["surrogate"] if "surrogate" in att else pd.Series("", index=att.index)) \
+        == surrogate_name(RANDOM_SURROGATE)
     att = att[is_random] if random_weights else att[~is_random]
     if att.empty:
         return pd.DataFrame()

@@ -79,7 +79,8 @@ def test_time_schedule_is_reproducible_with_work_signal(xyz_head, tmp_path):
     assert 0 < len(replay.attacked) < N
 
 
-def test_fgsm_rerun_takes_every_perturbation_from_the_bank(xyz_head, tmp_path):
+def test_fgsm_rerun_takes_every_perturbation_from_the_bank(xyz_head, tmp_path, monkeypatch):
+    monkeypatch.setenv("ADVSLAM_CACHE", str(tmp_path / "cache"))  # a cold bank, whatever earlier runs left
     att = AttackConfig(method="fgsm", surrogate=SURROGATE, eps=0.05, resolution="resize")
     first = run_experiment(xyz_head, att, tmp_path / "f", **{**FAST, "max_frames": 4})
     assert first.run["summary"]["gradients"] == 4

@@ -175,7 +175,8 @@ def test_motion_statistics_match_tum_published(shared):
     assert st["mean_angular_dps"] == pytest.approx(23.3, abs=2.5)
 
 
-def test_reuse_replace_and_atomicity(tmp_path, monkeypatch):
+def test_reuse_replace_and_atomicity(tmp_path, tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("ADVSLAM_CACHE", str(tmp_path_factory.mktemp("cache")))  # a cold cache, whatever CI kept
     out = synth.ensure_synthetic(frames=1, seed=5)
     from advslam.paths import cache_dir
 
