@@ -166,14 +166,6 @@ def apply(smap, camera, p: BAProblem, s: BASolution, outlier_px: float = 4.0) ->
     return stats
 
 
-def bundle_adjust(smap, camera, window: int = 10, max_iterations: int = 10, max_landmarks: int = 500,
-                  **kwargs) -> BAStats | None:
-    """Refine the last ``window`` keyframes' poses and their landmarks in place, now; None when too few."""
-    p = build_problem(smap, camera, window=window, max_iterations=max_iterations, max_landmarks=max_landmarks,
-                      **kwargs)
-    return None if p is None else apply(smap, camera, p, solve(p))
-
-
 class _Worker:
     """A ``python -m advslam.slam.ba`` child that solves pickled problems read from its stdin.
 

@@ -80,7 +80,7 @@ class RgbdOdometry:
     def refine(self, source, target, init_T_target_source: np.ndarray) -> OdometryResult:
         utility = self._o3d.utility
         before = utility.get_max_threads()
-        if self.threads is not None and self.threads != before:
+        if self.threads is not None:
             utility.set_max_threads(self.threads)
         try:
             r = self.OD.rgbd_odometry_multi_scale(
@@ -90,7 +90,7 @@ class RgbdOdometry:
             logger.debug("odometry failed: %s", exc)
             return OdometryResult(False, np.asarray(init_T_target_source), 0.0, float("inf"))
         finally:
-            if utility.get_max_threads() != before:
+            if self.threads is not None:
                 utility.set_max_threads(before)
         T = r.transformation.numpy().astype(np.float64)
         ok = bool(np.all(np.isfinite(T))) and r.fitness >= self.min_fitness

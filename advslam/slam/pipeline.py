@@ -411,20 +411,16 @@ class Slam:
                 self.map.add_landmark(p, feats.descriptors[kp], kf, int(kp))
         rec.keyframe = True
         if c.use_ba and len(self.map) >= 2:
-            from advslam.slam.ba import build_problem, bundle_adjust
+            from advslam.slam.ba import apply, build_problem, solve
 
             t = time.perf_counter()
-            if self._ba is not None:
-                problem = build_problem(self.map, self.camera, window=c.ba_window, max_iterations=c.ba_iterations,
-                                        max_landmarks=c.ba_max_landmarks)
-                if problem is not None:
-                    self._ba.submit(problem)
-                    self._ba_frame = len(self.records)
-            else:
-                stats = bundle_adjust(self.map, self.camera, window=c.ba_window, max_iterations=c.ba_iterations,
-                                      max_landmarks=c.ba_max_landmarks)
-                if stats is not None:
-                    rec.work += stats.iterations
+            problem = build_problem(self.map, self.camera, window=c.ba_window, max_iterations=c.ba_iterations,
+                                    max_landmarks=c.ba_max_landmarks)
+            if problem is not None and self._ba is not None:
+                self._ba.submit(problem)
+                self._ba_frame = len(self.records)
+            elif problem is not None:
+                rec.work += apply(self.map, self.camera, problem, solve(problem)).iterations
             rec.t_ba += time.perf_counter() - t
         self.ref = kf
         if rec.pose is not None:
