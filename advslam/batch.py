@@ -45,7 +45,7 @@ from typing import Any
 import yaml
 
 from advslam.errors import ConfigError
-from advslam.provenance import atomic_write_json, atomic_write_text, provenance, sha256_file, sha256_json
+from advslam.provenance import atomic_write_json, atomic_write_text, git_sha, provenance, sha256_file, sha256_json
 
 logger = logging.getLogger(__name__)
 
@@ -505,6 +505,7 @@ def run_batch(params: str | Path, out: str | Path = "reports", *, scheduler: str
     if download and cfg.download:
         download_sequences(cfg.download, data_dir)
     results: list[JobResult] = []
+    started, t0 = time.strftime("%Y-%m-%dT%H:%M:%S%z"), time.perf_counter()
     try:
         run_jobs(jobs, out, scheduler=scheduler, workers=workers, cwd=cwd, force=force, progress=progress,
                  on_result=results.append, connect_timeout=connect_timeout,
@@ -512,7 +513,12 @@ def run_batch(params: str | Path, out: str | Path = "reports", *, scheduler: str
     finally:
         if (Path(out) / "notebooks").is_dir():  # something may have run
             collect_results(cfg.jobs, out)
+            # This invocation's own record (results.json keeps the scraps of every job, also earlier ones'):
+            # its wall time, where it ran and which jobs it executed rather than found done.
             atomic_write_json(Path(out) / "batch.json",
                               {"params_file": str(cfg.path), "params_sha256": sha256_file(cfg.path),
+                               "started": started, "wall_seconds": round(time.perf_counter() - t0, 1),
+                               "workers": workers, "scheduler": scheduler, "machine": provenance()["machine"],
+                               "git_sha": git_sha(),
                                "jobs": [asdict(r) for r in sorted(results, key=lambda r: r.name)]})
     return results

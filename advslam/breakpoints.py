@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from advslam.errors import ConfigError, EvalError
+from advslam.slam.state import MAP_INITIALISED
 from advslam.stats import BreakPoint, bisect_eps, bootstrap_mean
 
 #: Tracking counts as broken when at least this fraction of the frames is LOST.
@@ -57,7 +58,10 @@ def frame_stats(frames_csv: str | Path) -> FrameStats:
         raise EvalError(f"{path}: no frames; was the run empty?")
     if "n_inliers" not in rows[0] or "state" not in rows[0]:
         raise EvalError(f"{path}: needs the columns n_inliers and state; is this a frames.csv of advslam slam?")
-    inliers = np.array([float(r["n_inliers"]) for r in rows])
+    # The frames that initialise a map estimate no pose, so their 0 inliers are no margin: left out of the
+    # inlier statistics (LOST frames stay in: their low counts are the margin being used up).
+    posed = [r for r in rows if r.get("reason") != MAP_INITIALISED] or rows
+    inliers = np.array([float(r["n_inliers"]) for r in posed])
     lost = np.array([r["state"] == "LOST" for r in rows])
     return FrameStats(len(rows), float(np.median(inliers)), float(np.percentile(inliers, 5)), float(lost.mean()))
 
@@ -181,4 +185,147 @@ def summarize_cell(attack: Sequence[SeedBreakPoint], noise: Sequence[SeedBreakPo
     out["curve"] = _pooled_curve(attack, clean)
     if noise:
         out["curve_noise"] = _pooled_curve(noise, clean)
+    return out
+
+
+#: The attacks a break-point table can search: the front end's own network, the transfer attack, the control.
+ATTACKS = ("whitebox", "transfer", "noise")
+#: Front ends with a network of their own, so a white box exists.
+LEARNED = ("xfeat", "aliked", "disk")
+#: The default transfer attack as METHOD:SURROGATE (the study's black box: FGSM on a pretrained classifier).
+TRANSFER = "fgsm:tflite:mobilenet_v2_1.0_224_quant"
+
+
+def attack_factories(front_end: str, steps: int, transfer: str = TRANSFER) -> dict[str, Callable]:
+    """attack name -> (eps, seed) -> AttackConfig: the white box (PGD with random start on the front end's own
+    network and the matching loss; learned front ends only), the transfer attack and the luma-matched noise."""
+    from advslam.attacks.config import AttackConfig
+
+    method, _, surrogate = transfer.partition(":")
+    if not surrogate:
+        raise ConfigError(f"transfer={transfer!r}: give METHOD:SURROGATE, e.g. {TRANSFER}")
+    out: dict[str, Callable] = {
+        "transfer": lambda eps, seed: AttackConfig(method=method, surrogate=surrogate, resolution="resize", eps=eps,
+                                                   seed=seed),
+        "noise": lambda eps, seed: AttackConfig(method="noise", channels="shared", eps=eps, seed=seed),
+    }
+    if front_end in LEARNED:
+        out["whitebox"] = lambda eps, seed: AttackConfig(method="pgd", surrogate=f"feature:{front_end}:match",
+                                                         eps=eps, steps=steps, random_start=True, seed=seed)
+    return out
+
+
+def break_point_table(seq_dir: str | Path, runs_dir: str | Path, *, frames: int = 30, start: int = 0,
+                      seeds: Sequence[int] = (0, 1), profiles: Sequence[str] = ("orbslam2", "vo"),
+                      features: Sequence[str] = ("xfeat",), attacks: Sequence[str] = ATTACKS,
+                      transfer: str = TRANSFER, steps: int = 10, rel_tol: float = 0.35,
+                      log: Callable[[str], None] | None = None, record: list | None = None) -> dict:
+    """``{profile: {front_end: {attack: summarize_cell(...)}}}``: for each seed s, the clean run, the noise
+    search and each attack's search, all with SLAM seed s (the RANSAC seed), so an attack and its control are
+    paired by seed. Runs live under ``runs_dir`` and are reused when their key matches; perturbations go through
+    the bank, so searches that visit the same log-eps grid point share it. ``log`` gets one line per run;
+    ``record`` (a list) gets each run's out_dir, code version and commit, for a notebook's provenance scrap."""
+    from advslam.experiment import run_experiment
+    from advslam.slam.pipeline import SlamConfig
+
+    bad = [a for a in attacks if a not in ATTACKS]
+    if bad or not attacks:
+        raise ConfigError(f"attacks {list(attacks)!r}: unknown {bad}; choose from {', '.join(ATTACKS)}")
+    if not seeds or frames < 2:
+        raise ConfigError(f"seeds={list(seeds)!r} / frames={frames}: need >= 1 seed and >= 2 frames")
+    seq_dir, base = Path(seq_dir), Path(runs_dir)
+    table: dict = {}
+    for profile in profiles:
+        min_inliers = SlamConfig(profile=profile).min_inliers
+        for fe in features:
+            factories = attack_factories(fe, steps, transfer)
+
+            def run(cfg, name: str, seed: int, eps: float, profile=profile, fe=fe) -> FrameStats:
+                from advslam.attacks.config import AttackConfig
+
+                out = base / seq_dir.name / f"{fe}-n{frames}-s{start}" / profile / name / f"seed{seed}" / f"eps{eps:g}"
+                r = run_experiment(seq_dir, cfg or AttackConfig(), out, features=fe, max_frames=frames, start=start,
+                                   slam_overrides={"profile": profile, "seed": seed}, progress=False)
+                s = frame_stats(r.out_dir / "frames.csv")
+                if record is not None:
+                    record.append({"run": f"{profile} {fe} {name} seed{seed} eps{eps:g}", "out_dir": str(r.out_dir),
+                                   "code_version": r.run.get("params", {}).get("code_version"),
+                                   "git_sha": r.run.get("provenance", {}).get("git_sha")})
+                if log is not None:
+                    log(f"{profile:8s} {fe:6s} {name:8s} seed {seed} eps {eps:<8.5g} median {s.median_inliers:6.1f}"
+                        f"  p5 {s.p5_inliers:6.1f}  LOST {100 * s.lost_fraction:5.1f} %")
+                return s
+
+            clean = [run(None, "clean", s, 0.0) for s in seeds]
+            searches: dict[str, list] = {}
+            for name in [a for a in ATTACKS if a in attacks]:
+                if name not in factories:
+                    if log is not None:
+                        log(f"{profile} {fe}: no white box for a front end without a network of its own "
+                            f"(only {', '.join(LEARNED)}); skipped")
+                    continue
+                make = factories[name]
+                searches[name] = [
+                    find_break_point(lambda eps, s=s, make=make, name=name: run(make(eps, s), name, s, eps),
+                                     seed=s, rel_tol=rel_tol)
+                    for s in seeds]
+            noise = searches.get("noise")
+            table.setdefault(profile, {})[fe] = {
+                name: summarize_cell(points, None if name == "noise" else noise, clean=clean, min_inliers=min_inliers)
+                for name, points in searches.items()}
+    return table
+
+
+def table_rows(table: dict) -> list[dict]:
+    """The nested table flattened to one row per (profile, front end, attack), for a notebook's DataFrame."""
+    rows = []
+    for profile, by_fe in table.items():
+        for fe, cells in by_fe.items():
+            for attack, c in cells.items():
+                margin = c.get("margin") or {}
+                rows.append({"profile": profile, "features": fe, "attack": attack, "eps_star": c["eps_star"],
+                             "eps_star_noise": c["eps_star_noise"], "advantage": c["advantage"],
+                             "advantage_at_least": c.get("advantage_at_least"),
+                             "ci95_low": (c["ci95"] or [None, None])[0], "ci95_high": (c["ci95"] or [None, None])[1],
+                             "seeds": len(c["seeds"]),
+                             "seeds_broken": sum(e is not None for e in c["eps_star_per_seed"]),
+                             "margin_median_inliers": margin.get("median_inliers"),
+                             "margin_p5_above_gate": margin.get("p5_inliers_above_gate")})
+    return rows
+
+
+def curve_rows(table: dict) -> list[dict]:
+    """Every cell's pooled inlier margin curve as rows (profile, front end, attack, eps, median, p5, LOST %)."""
+    rows = []
+    for profile, by_fe in table.items():
+        for fe, cells in by_fe.items():
+            for attack, c in cells.items():
+                rows += [{"profile": profile, "features": fe, "attack": attack, **p} for p in c["curve"]]
+    return rows
+
+
+def sentences(rows: Sequence[dict], seq_name: str) -> list[str]:
+    """One sentence a row of :func:`table_rows`, numbers from the table: where tracking broke and the
+    advantage over the noise control, or the margin left where nothing up to EPS_MAX broke it."""
+    out = []
+    for r in rows:
+        head = f"{seq_name}, {r['profile']} / {r['features']}, {r['attack']}"
+        if r["eps_star"] is None:
+            p5 = r["margin_p5_above_gate"]
+            out.append(f"{head}: no ε ≤ {EPS_MAX:g} breaks tracking on every seed ({r['seeds_broken']}/{r['seeds']}"
+                       f" seeds broke); at ε = {EPS_MAX:g} median inliers {r['margin_median_inliers']}"
+                       + (f", 5th percentile {abs(p5):g} {'above' if p5 >= 0 else 'below'} the LOST gate."
+                          if p5 is not None else "."))
+            continue
+        if r["attack"] == "noise":
+            out.append(f"{head}: ε* = {r['eps_star']:.3g} (mean over {r['seeds']} seeds).")
+        elif r["advantage"] is not None:
+            ci = (f" (95 % CI {r['ci95_low']:.3g}–{r['ci95_high']:.3g})" if r["ci95_low"] is not None
+                  else " (no CI)")
+            out.append(f"{head}: ε* = {r['eps_star']:.3g} against noise {r['eps_star_noise']:.3g}: "
+                       f"{r['advantage']:.3g}× advantage{ci}, {r['seeds']} seeds.")
+        else:
+            least = r.get("advantage_at_least")
+            out.append(f"{head}: ε* = {r['eps_star']:.3g} while noise never breaks tracking up to {EPS_MAX:g}"
+                       + (f": advantage ≥ {least:.3g}×." if least is not None else "."))
     return out

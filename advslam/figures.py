@@ -307,3 +307,29 @@ def matrix_figure(table: pd.DataFrame, label: str, title: str = "") -> plt.Figur
     ax.set_ylabel(table.index.name or "")
     ax.set_title(title)
     return fig
+
+
+def margin_curve_figure(curves: pd.DataFrame, gates: Mapping[str, int], title: str = "") -> plt.Figure:
+    """Break points (issue 11): median (solid) and 5th-percentile (dashed) PnP inliers against eps, one panel a
+    SLAM profile, one colour an attack, eps 0 (the clean runs) drawn at the left edge; the dotted line is the
+    profile's LOST gate, the inlier count below which a frame is LOST."""
+    profiles = list(dict.fromkeys(curves["profile"]))
+    fig, axes = plt.subplots(1, len(profiles), figsize=(5.5 * len(profiles), 4), squeeze=False, sharey=True)
+    left = 0.5 * curves.loc[curves["eps"] > 0, "eps"].min() if (curves["eps"] > 0).any() else 1e-3
+    for ax, profile in zip(axes[0], profiles):
+        sub = curves[curves["profile"] == profile]
+        for i, ((fe, attack), g) in enumerate(sub.groupby(["features", "attack"], sort=False)):
+            g = g.sort_values("eps")
+            x = np.where(g["eps"] > 0, g["eps"], left)
+            colour = f"C{i}"
+            ax.plot(x, g["median_inliers"], "o-", color=colour, label=f"{attack} ({fe}) median")
+            ax.plot(x, g["p5_inliers"], "s--", color=colour, alpha=0.6, label=f"{attack} ({fe}) p5")
+        if profile in gates:
+            ax.axhline(gates[profile], color="k", ls=":", label=f"LOST gate ({gates[profile]})")
+        ax.set_xscale("log")
+        ax.set_xlabel("ε (L∞, image units; leftmost point: clean)")
+        ax.set_title(profile)
+    axes[0][0].set_ylabel("PnP inliers per frame")
+    axes[0][-1].legend(fontsize=7)
+    fig.suptitle(title)
+    return fig

@@ -8,6 +8,10 @@ Verdict rule (:func:`verdict`): the attack has an effect *beyond noise* when its
 control's CI (above: ``larger than noise``; below: ``smaller than noise``), else ``no effect beyond noise``.
 A control of one seed has no CI, so it gives no verdict. The sentence templates live here; every number in them
 comes from a scrap, never from this file.
+
+Schedule controls (:data:`SCHEDULE_CONTROLS`): an adaptive schedule is also set against the same attack on
+frames (or boxes) drawn at random in the same number (or area), over seeds, by the same rule: does choosing
+*which* frames to attack matter, beyond attacking as many?
 """
 
 from __future__ import annotations
@@ -34,6 +38,9 @@ RUN_SCRAPS: dict[str, tuple[str, tuple[str, ...]]] = {
 #: Metrics a finding states: column -> (name, unit, digits).
 METRICS = {"ate_mean_origin_m": ("ATE", " m"), "untracked_pct": ("untracked", " %")}
 CONTROL = "noise"
+#: Adaptive schedule -> (its schedule control, the control's name in a sentence): the same attack on randomly
+#: chosen frames of the same count / boxes of the same area (``advslam.attacks.schedules``).
+SCHEDULE_CONTROLS = {"time": ("random", "random frames"), "spatial": ("spatial-random", "random boxes")}
 #: Verdicts (the rule is :func:`verdict`).
 BEYOND, BELOW, NONE, UNDECIDED = ("larger than noise", "smaller than noise", "no effect beyond noise",
                                   "no verdict (control of one seed: no CI)")
@@ -61,6 +68,7 @@ class Finding:
     control: Estimate
     verdict: str
     attacked_pct: float | None = None
+    control_name: str = CONTROL
 
     @property
     def sentence(self) -> str:
@@ -70,8 +78,9 @@ class Finding:
         ctl = f"{self.control.mean:.4g}{unit} (1 seed)" if self.control.n < 2 else \
             f"{self.control.mean:.4g} [{self.control.low:.2g}, {self.control.high:.2g}]{unit} ({self.control.n} seeds)"
         frames = f" with {self.attacked_pct:.0f} % of frames attacked" if self.attacked_pct is not None else ""
-        return (f"{self.condition}, {self.sequence}: {name} {att}{unit}{frames} against noise {ctl}: "
-                f"**{self.verdict}** (`{self.notebook}`)")
+        verdict = self.verdict if self.control_name == CONTROL else self.verdict.replace(CONTROL, self.control_name)
+        return (f"{self.condition}, {self.sequence}: {name} {att}{unit}{frames} against {self.control_name} {ctl}: "
+                f"**{verdict}** (`{self.notebook}`)")
 
 
 def _label(method: str, surrogate: str, eps: float, schedule: str) -> str:
@@ -102,28 +111,39 @@ def findings(results: dict) -> Iterator[Finding]:
                 at = dict(zip(keys, group if isinstance(group, tuple) else (group,)))
                 sigma = at.get("depth_sigma")
                 at["depth_budget"] = f" at {sigma:g} σ(z)" if isinstance(sigma, (int, float)) and pd.notna(sigma) else ""
+                g = g.assign(**{c: g[c] if c in g else "" for c in ("surrogate", "schedule")})  # older scraps
                 control = g[g["method"] == CONTROL]
-                attacks = g[~g["method"].isin(["none", CONTROL])]
+                sched_controls = {c for c, _ in SCHEDULE_CONTROLS.values()}
+                attacks = g[~g["method"].isin(["none", CONTROL]) & ~g["schedule"].isin(sched_controls)]
                 if control.empty or attacks.empty:
                     continue
-                if "surrogate" not in attacks:  # scraps of older notebooks name no surrogate
-                    attacks = attacks.assign(surrogate="")
-                for (method, sur), a in attacks.groupby(["method", "surrogate"], sort=False):
+                for (method, sur, sched), a in attacks.groupby(["method", "surrogate", "schedule"], sort=False):
                     label = _label(method, sur, at.get("eps", a["eps"].iloc[0]), schedule.format(**at))
                     if at.get("modality") == "depth" and at["depth_budget"]:  # the RGB eps plays no part
                         label = label.replace(f" ε = {at['eps']:g},", "", 1)
-                    for metric in METRICS:
-                        av, cv = _values(a, metric), _values(control, metric)
-                        if not av or not cv:
-                            continue
-                        if metric == "untracked_pct" and not any(av + cv):
-                            continue  # every run tracked every frame: the ATE finding says it all
-                        ctl, att = bootstrap_mean(cv), bootstrap_mean(av)
-                        frac = (100 * float(a["attacked_frac"].mean())
-                                if "attacked_frac" in a and a["attacked_frac"].notna().all()
-                                and float(a["attacked_frac"].mean()) < 1 else None)
-                        yield Finding(entry["notebook"], job, at["sequence"], label, metric, att, ctl,
-                                      verdict(att.mean, ctl), frac)
+                    controls = [(control, CONTROL)]
+                    if sched in SCHEDULE_CONTROLS:
+                        c_sched, c_name = SCHEDULE_CONTROLS[sched]
+                        same = g[(g["method"] == method) & (g["surrogate"] == sur) & (g["schedule"] == c_sched)]
+                        if not same.empty:
+                            controls.append((same, c_name))
+                    for ctl_rows, ctl_name in controls:
+                        yield from _compare(entry["notebook"], job, at["sequence"], label, a, ctl_rows, ctl_name)
+
+
+def _compare(notebook: str, job: str, sequence: str, label: str, a: pd.DataFrame, control: pd.DataFrame,
+             control_name: str) -> Iterator[Finding]:
+    for metric in METRICS:
+        av, cv = _values(a, metric), _values(control, metric)
+        if not av or not cv:
+            continue
+        if metric == "untracked_pct" and not any(av + cv):
+            continue  # every run tracked every frame: the ATE finding says it all
+        ctl, att = bootstrap_mean(cv), bootstrap_mean(av)
+        frac = (100 * float(a["attacked_frac"].mean())
+                if "attacked_frac" in a and a["attacked_frac"].notna().all()
+                and float(a["attacked_frac"].mean()) < 1 else None)
+        yield Finding(notebook, job, sequence, label, metric, att, ctl, verdict(att.mean, ctl), frac, control_name)
 
 
 def findings_markdown(results: dict) -> list[str]:

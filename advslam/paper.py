@@ -60,6 +60,8 @@ def project_values(results: dict, metric: str, schedule: str) -> dict[tuple[str,
         return {}
     sur = df["surrogate"].astype(str) if "surrogate" in df else pd.Series("", index=df.index)
     df = df[(df["method"] == ATTACK) & ~sur.str.startswith("random:")]
+    if "schedule" in df:  # the schedule controls (random frames / boxes) glued beside the adaptive runs
+        df = df[df["schedule"] == schedule]
     return {(s, _eps_key(e)): float(v) for (s, e), v in df.groupby(["sequence", "eps"])[metric].mean().items()}
 
 

@@ -16,7 +16,7 @@ import json
 import logging
 import math
 import shutil
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -117,6 +117,28 @@ def control_table(all_frames: pd.DataFrame, metric: str) -> pd.DataFrame:
     return piv.loc[_order(piv.index)]
 
 
+def spread_table(clean: pd.DataFrame, metrics: Sequence[str] = ("ate_mean_origin_m", "ate_rmse_se3_m",
+                                                                  "untracked_pct")) -> pd.DataFrame:
+    """The clean runs' own spread over SLAM (RANSAC) seeds, per sequence: mean, bootstrap 95 % CI and the
+    coefficient of variation of each metric; the noise a single attacked run sits in."""
+    from advslam.stats import bootstrap_mean
+
+    if clean.empty:
+        return pd.DataFrame()
+    rows = []
+    for seq, g in clean.groupby("sequence", sort=False):
+        row: dict = {"sequence": seq, "seeds": len(g)}
+        for m in metrics:
+            est = bootstrap_mean(g[m].astype(float).tolist())
+            row[f"{m} mean"] = est.mean
+            row[f"{m} 95% CI"] = f"{est.low:.4g}–{est.high:.4g}" if len(g) > 1 else "–"
+            std = float(g[m].std(ddof=1)) if len(g) > 1 else float("nan")
+            row[f"{m} cv %"] = 100 * std / est.mean if est.mean else float("nan")
+        rows.append(row)
+    df = pd.DataFrame(rows).set_index("sequence")
+    return df.loc[_order(df.index)]
+
+
 def detection_table(results: dict) -> pd.DataFrame:
     """Study's Table 3: per sequence, % frames with a detection and mean % of the image inside boxes."""
     df = scrap_frame(results, "detection_stats")
@@ -134,6 +156,37 @@ def transfer_table(results: dict, metric: str = "ate_increase_m") -> pd.DataFram
     if df.empty or metric not in df:
         return pd.DataFrame()
     return df.pivot_table(index="surrogate", columns="features", values=metric, aggfunc="mean")
+
+
+def breakpoint_table(results: dict) -> pd.DataFrame:
+    """Notebook 10's break points, one row per (sequence, profile, front end, attack)."""
+    df = scrap_frame(results, "breakpoints")
+    if df.empty:
+        return df
+    return df.drop(columns="job").set_index(["sequence", "profile", "features", "attack"])
+
+
+def batch_markdown(path: Path) -> list[str]:
+    """The Batch section from ``batch.json`` (the last ``advslam batch`` into this directory): its wall time,
+    machine and workers, whether it ran every job itself (one uninterrupted batch) or found some done, and
+    where the time went, job by job."""
+    if not path.is_file():
+        return ["", "## Batch", "", f"_no {path.name} beside the results: wall time unknown_"]
+    b = json.loads(path.read_text())
+    jobs = sorted(b.get("jobs", []), key=lambda j: -float(j.get("seconds") or 0))
+    status = pd.Series([j["status"] for j in jobs]).value_counts().to_dict() if jobs else {}
+    wall = b.get("wall_seconds")
+    busy = sum(float(j.get("seconds") or 0) for j in jobs)
+    whole = status.get("done", 0) == len(jobs) and jobs
+    lines = ["", "## Batch", "",
+             f"- `advslam batch {b.get('params_file', '?')}` started {b.get('started', '?')} at "
+             f"`{b.get('git_sha', '?')}` on {b.get('machine', '?')} with {b.get('workers', '?')} worker(s): "
+             + (f"wall time {wall / 60:.1f} min" if isinstance(wall, (int, float)) else "wall time not recorded")
+             + f", {busy / 60:.1f} min of notebook time.",
+             f"- {'one uninterrupted batch: every job executed in it' if whole else 'jobs by status: ' + str(status)}.",
+             "", "| job | status | minutes |", "|---|---|---|"]
+    lines += [f"| {j['name']} | {j['status']} | {float(j.get('seconds') or 0) / 60:.1f} |" for j in jobs]
+    return lines
 
 
 def markdown_table(df: pd.DataFrame, digits: int = 4) -> str:
@@ -218,7 +271,11 @@ def write_report(results_path: str | Path, out: str | Path) -> dict:
                              "Table 2: % untracked frames, FGSM All-frames vs ε"),
         "table2_noise_control": (control_table(all_frames, "untracked_pct"),
                                  "Table 2 control: random-sign noise, % untracked over seeds"),
+        "clean_spread": (spread_table(scrap_frame(results, "clean_spread")),
+                         "The clean run's own spread over SLAM (RANSAC) seeds"),
         "table3_detections": (detection_table(results), "Table 3: detection statistics"),
+        "breakpoints": (breakpoint_table(results), "Break points: eps* (>= 5 % LOST), advantage over noise, "
+                                                   "margin left (notebook 10)"),
         "transfer_ate_increase": (transfer_table(results),
                                   "Transfer: ATE increase (m) over the clean run, surrogate x front end"),
     }
@@ -270,6 +327,7 @@ def write_report(results_path: str | Path, out: str | Path) -> dict:
     for job, entry in sorted(results["jobs"].items()):
         params = ", ".join(f"{k}={v}" for k, v in sorted(entry["parameters"].items()))
         lines.append(f"| {job} | {entry['notebook']} | {params} |")
+    lines += batch_markdown(Path(results_path).with_name("batch.json"))
     batch = results.get("provenance") or {}
     check = check_provenance(results)
     lines += ["", "## Provenance", "",

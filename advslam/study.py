@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 
 from advslam.attacks.config import AttackConfig  # the notebooks' one import of it (re-exported)
-from advslam.errors import DataError
+from advslam.errors import ConfigError, DataError
 from advslam.provenance import sha256_json
 
 # Open3D greets every Jupyter kernel that imports it with its WebVisualizer banner (a print and two C++ log
@@ -38,6 +38,9 @@ __all__ = ["AttackConfig", "GLUE_COLUMNS", "Study", "setup", "run_grid", "ate_in
 STUDY_SEQUENCES = ("fr1_360", "fr1_desk", "fr1_desk2", "fr1_floor", "fr1_room")
 #: The shared 150-frame head of fr1_xyz (offline runs).
 XYZ_HEAD = "data/tum/rgbd_dataset_freiburg1_xyz_head150"
+#: The real TUM heads shipped with the offline assets (ADVSLAM_SHARED), by the name notebooks use.
+SHARED_HEADS = {"fr1_xyz_head150": XYZ_HEAD, "xyz_head": XYZ_HEAD,
+                "fr1_rpy_head200": "data/tum/rgbd_dataset_freiburg1_rpy_head200"}
 RANDOM_SURROGATE = "random:mobilenetv2_100"
 #: What :func:`run_grid` takes from a run's ``metrics.json`` and from its attack summary (``run.json``).
 METRICS = ("ate_mean_origin_m", "ate_rmse_se3_m", "rpe_trans_rmse_m", "untracked_pct", "n_frames", "fps")
@@ -51,20 +54,20 @@ GLUE_COLUMNS = ("run", "method", "eps", "seed", "surrogate", "features", "ate_me
 # ---- names: sequences, surrogates, detectors ---------------------------------------------------------------
 
 def resolve_sequence(spec: str, frames: int | None = None, data_dir: str | Path = "data") -> Path:
-    """A sequence directory from a name: ``synthetic`` (rendered, ``frames`` long), ``fr1_xyz_head150``
-    (the shared offline head), a TUM short name (``fr1_desk``: ``data_dir``/its directory) or a path."""
+    """A sequence directory from a name: ``synthetic`` (rendered, ``frames`` long), ``fr1_xyz_head150`` or
+    ``fr1_rpy_head200`` (the shared offline heads), a TUM short name (``fr1_desk``: ``data_dir``/its directory) or a path."""
     if spec == "synthetic":
         from advslam.data.synth import ensure_synthetic
 
         return ensure_synthetic(frames=int(frames or 300), seed=0)
-    if spec in ("fr1_xyz_head150", "xyz_head"):
+    if spec in SHARED_HEADS:
         from advslam.paths import shared_dir
 
-        root = shared_dir()
-        if root is None or not (root / XYZ_HEAD).is_dir():
+        root, rel = shared_dir(), SHARED_HEADS[spec]
+        if root is None or not (root / rel).is_dir():
             raise DataError(f"sequence {spec!r} needs the offline assets: set ADVSLAM_SHARED to the directory "
-                            f"holding {XYZ_HEAD}")
-        return root / XYZ_HEAD
+                            f"holding {rel}")
+        return root / rel
     from advslam.data.download import TUM_SEQUENCES
 
     if spec in TUM_SEQUENCES:
@@ -75,8 +78,8 @@ def resolve_sequence(spec: str, frames: int | None = None, data_dir: str | Path 
         return path
     path = Path(spec)
     if not (path / "rgb.txt").is_file():
-        raise DataError(f"sequence {spec!r} is neither synthetic, fr1_xyz_head150, a TUM name nor a "
-                        "directory with rgb.txt")
+        raise DataError(f"sequence {spec!r} is neither synthetic, a shared head ({', '.join(SHARED_HEADS)}), "
+                        "a TUM name nor a directory with rgb.txt")
     return path
 
 
@@ -142,10 +145,11 @@ def _locked(path: Path):
 
 
 def run_dir(runs_dir: str | Path, seq_dir: str | Path, attack: AttackConfig, features: str,
-            frames: int | None) -> Path:
+            frames: int | None, slam_overrides: dict | None = None) -> Path:
     """Where a run lives: by sequence, front end and length, then label plus a hash of the whole config
-    (the label leaves out e.g. the surrogate)."""
-    tag = sha256_json(dataclasses.asdict(attack))[:8]
+    (the label leaves out e.g. the surrogate) and of any SLAM overrides (a RANSAC seed, a profile)."""
+    cfg = dataclasses.asdict(attack)
+    tag = sha256_json({**cfg, "slam": slam_overrides} if slam_overrides else cfg)[:8]
     return Path(runs_dir) / Path(seq_dir).name / f"{features}-n{frames or 'all'}" / f"{attack.label}-{tag}"
 
 
@@ -158,7 +162,7 @@ def run_grid(seq_dir: str | Path, attacks: Mapping[str, AttackConfig], runs_dir:
 
     rows = []
     for name, attack in attacks.items():
-        out = run_dir(runs_dir, seq_dir, attack, features, max_frames)
+        out = run_dir(runs_dir, seq_dir, attack, features, max_frames, slam_overrides)
         with _locked(out.parent / f".{out.name}.lock"):
             res = run_experiment(seq_dir, attack, out, features=features, max_frames=max_frames,
                                  slam_overrides=slam_overrides, progress=progress)
@@ -166,7 +170,8 @@ def run_grid(seq_dir: str | Path, attacks: Mapping[str, AttackConfig], runs_dir:
         row = {"run": name, "sequence": sequence_name(str(seq_dir)), "label": a.label, "method": a.method,
                "eps": 0.0 if a.method == "none" else a.eps, "seed": a.seed, "schedule": a.schedule,
                "rate": a.rate, "targeted": a.targeted, "modality": a.modality, "depth_sigma": a.depth_sigma,
-               "surrogate": surrogate_name(a.surrogate), "features": features}
+               "surrogate": surrogate_name(a.surrogate), "features": features,
+               "slam_seed": (slam_overrides or {}).get("seed", 0)}
         row.update({k: res.metrics.get(k) for k in METRICS})
         row.update({k: res.run.get("summary", {}).get(k) for k in SUMMARY})
         # Which code made this run (it may come from the cache): `advslam report --check` compares them.
@@ -237,17 +242,30 @@ class Study:
     #: Every run :meth:`run` returned (its out_dir, code version and commit), for :meth:`glue_provenance`.
     runs: list[dict] = dataclasses.field(default_factory=list, compare=False, repr=False)
 
-    def run(self, attacks: Mapping[str, AttackConfig], features: str | None = None) -> pd.DataFrame:
-        """:func:`run_grid` on this sequence (front end ``features``, default the notebook's), with the
-        ``ate_increase_m`` column."""
+    def run(self, attacks: Mapping[str, AttackConfig], features: str | None = None,
+            slam_overrides: dict | None = None) -> pd.DataFrame:
+        """:func:`run_grid` on this sequence (front end ``features``, default the notebook's; SLAM options
+        ``slam_overrides``, e.g. ``{"seed": 3}`` for another RANSAC seed), with the ``ate_increase_m`` column."""
         if self.runs_dir is None:
             raise DataError("study.setup(...) was given no runs_dir, so runs have nowhere to be cached")
         df = run_grid(self.seq_dir, attacks, self.runs_dir, features=features or self.features or "xfeat",
-                      max_frames=self.frames)
+                      max_frames=self.frames, slam_overrides=slam_overrides)
         df["ate_increase_m"] = ate_increase(df)
         self.runs.extend({k: r[k] for k in ("run", "out_dir", "code_version", "git_sha")}
                          for r in df.to_dict(orient="records"))
         return df
+
+    def clean_spread(self, seeds: Iterable[int], features: str | None = None) -> pd.DataFrame:
+        """The clean run once per SLAM (RANSAC) seed: the run-to-run spread any attack must stand out from.
+        The default seed is the grid's own baseline (same run directory, not run twice)."""
+        from advslam.slam.pipeline import SlamConfig
+
+        seeds = [int(s) for s in seeds]
+        if not seeds:
+            raise ConfigError("clean_spread: give at least one RANSAC seed")
+        default = SlamConfig().seed
+        return pd.concat([self.run({f"clean s{s}": AttackConfig()}, features, None if s == default else {"seed": s})
+                          for s in seeds], ignore_index=True)
 
     def glue_provenance(self) -> dict:
         """Glue the ``provenance`` scrap: this kernel's commit and code version and those of every run

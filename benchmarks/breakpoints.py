@@ -39,41 +39,15 @@ import logging
 import sys
 import tempfile
 import time
-from collections.abc import Callable
-from pathlib import Path
 
-from advslam.attacks.config import AttackConfig
-from advslam.breakpoints import EPS_MAX, LOST_FRACTION, FrameStats, find_break_point, frame_stats, summarize_cell
-from advslam.errors import ConfigError
-from advslam.experiment import run_experiment
-from advslam.paths import shared_dir
-
-RPY_HEAD = "data/tum/rgbd_dataset_freiburg1_rpy_head200"
-ATTACKS = ("whitebox", "transfer", "noise")
-#: Front ends with a network of their own, so a white box exists.
-LEARNED = ("xfeat", "aliked", "disk")
-TRANSFER = "fgsm:tflite:mobilenet_v2_1.0_224_quant"
-
-
-def attack_factories(front_end: str, steps: int, transfer: str) -> dict[str, Callable[[float, int], AttackConfig]]:
-    """attack name -> (eps, seed) -> AttackConfig."""
-    method, _, surrogate = transfer.partition(":")
-    if not surrogate:
-        raise ConfigError(f"--transfer {transfer!r}: give METHOD:SURROGATE, e.g. {TRANSFER}")
-    out = {
-        "transfer": lambda eps, seed: AttackConfig(method=method, surrogate=surrogate, resolution="resize", eps=eps,
-                                                   seed=seed),
-        "noise": lambda eps, seed: AttackConfig(method="noise", channels="shared", eps=eps, seed=seed),
-    }
-    if front_end in LEARNED:
-        out["whitebox"] = lambda eps, seed: AttackConfig(method="pgd", surrogate=f"feature:{front_end}:match",
-                                                         eps=eps, steps=steps, random_start=True, seed=seed)
-    return out
+from advslam.breakpoints import ATTACKS, EPS_MAX, LOST_FRACTION, TRANSFER, break_point_table
+from advslam.study import resolve_sequence
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("seq", nargs="?", default=None, help="TUM sequence directory (default: the shared fr1_rpy head)")
+    ap.add_argument("seq", nargs="?", default="fr1_rpy_head200",
+                    help="TUM sequence directory or name (default: the shared fr1_rpy head)")
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--start", type=int, default=0)
     ap.add_argument("--seeds", type=int, default=2, help="seeds 0..K-1 (noise, PGD start, RANSAC)")
@@ -86,64 +60,18 @@ def main() -> None:
     ap.add_argument("--out", default=None, help="keep the runs here (default: a temporary directory)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
-    attacks = [a.strip() for a in args.attacks.split(",") if a.strip()]
-    bad = [a for a in attacks if a not in ATTACKS]
-    if bad or not attacks:
-        raise ConfigError(f"--attacks {args.attacks!r}: unknown {bad}; choose from {', '.join(ATTACKS)}")
-    if args.seeds < 1 or args.frames < 2:
-        raise ConfigError(f"--seeds {args.seeds} / --frames {args.frames}: need >= 1 seed and >= 2 frames")
-    if args.seq is None:
-        root = shared_dir()
-        if root is None or not (root / RPY_HEAD).is_dir():
-            raise ConfigError(f"no sequence given and {RPY_HEAD} not found under ADVSLAM_SHARED; pass SEQ_DIR")
-        seq = root / RPY_HEAD
-    else:
-        seq = Path(args.seq)
-    from advslam.slam.pipeline import SlamConfig
-
+    seq = resolve_sequence(args.seq)
     t_start = time.perf_counter()
+
+    def log(line: str) -> None:
+        print(f"{line}  ({time.perf_counter() - t_start:.0f} s in all)", file=sys.stderr, flush=True)
+
     seeds = list(range(args.seeds))
-    table: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
-        base = Path(args.out) if args.out else Path(tmp)
-
-        for profile in args.profiles:
-            min_inliers = SlamConfig(profile=profile).min_inliers
-            for fe in args.features:
-                factories = attack_factories(fe, args.steps, args.transfer)
-
-                def run(cfg: AttackConfig | None, name: str, seed: int, eps: float) -> FrameStats:
-                    out = base / profile / fe / name / f"seed{seed}" / f"eps{eps:g}"
-                    t0 = time.perf_counter()
-                    r = run_experiment(seq, cfg or AttackConfig(), out, features=fe, max_frames=args.frames,
-                                       start=args.start, slam_overrides={"profile": profile, "seed": seed},
-                                       progress=False)
-                    s = frame_stats(r.out_dir / "frames.csv")
-                    print(f"{profile:8s} {fe:6s} {name:8s} seed {seed} eps {eps:<8.5g} median {s.median_inliers:6.1f}"
-                          f"  p5 {s.p5_inliers:6.1f}  LOST {100 * s.lost_fraction:5.1f} %  "
-                          f"({time.perf_counter() - t0:.0f} s, {time.perf_counter() - t_start:.0f} s in all)",
-                          file=sys.stderr, flush=True)
-                    return s
-
-                clean = [run(None, "clean", s, 0.0) for s in seeds]
-                searches: dict[str, list] = {}
-                for name in [a for a in ("noise", "transfer", "whitebox") if a in attacks]:
-                    if name not in factories:
-                        print(f"{profile} {fe}: no white box for a front end without a network of its own "
-                              f"(only {', '.join(LEARNED)}); skipped", file=sys.stderr)
-                        continue
-                    make = factories[name]
-                    searches[name] = [
-                        find_break_point(lambda eps, s=s, make=make, name=name: run(make(eps, s), name, s, eps),
-                                         seed=s, rel_tol=args.rel_tol)
-                        for s in seeds]
-                noise = searches.get("noise")
-                cell = {}
-                for name, points in searches.items():
-                    cell[name] = summarize_cell(points, None if name == "noise" else noise, clean=clean,
-                                                min_inliers=min_inliers)
-                table.setdefault(profile, {})[fe] = cell
-
+        table = break_point_table(seq, args.out or tmp, frames=args.frames, start=args.start, seeds=seeds,
+                                  profiles=args.profiles, features=args.features,
+                                  attacks=[a.strip() for a in args.attacks.split(",") if a.strip()],
+                                  transfer=args.transfer, steps=args.steps, rel_tol=args.rel_tol, log=log)
     seconds = round(time.perf_counter() - t_start, 1)
     meta = {"sequence": seq.name, "start": args.start, "frames": args.frames, "seeds": seeds,
             "lost_fraction": LOST_FRACTION, "eps_max": EPS_MAX, "rel_tol": args.rel_tol, "steps": args.steps,

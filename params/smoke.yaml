@@ -13,7 +13,7 @@ jobs:
   - notebook: 01_perturbations
     parameters: {frame_index: 3}
   - notebook: 02_all_frames
-    parameters: {eps_list: [0.1], random_eps: [0.1]}
+    parameters: {eps_list: [0.1], random_eps: [0.1], ransac_seeds: [0, 1]}
   - notebook: 03_rate
     parameters: {rates: ["1/2"]}
   - notebook: 04_time_adaptive
@@ -21,8 +21,12 @@ jobs:
   - notebook: 06_features
     parameters: {frame_index: 3}
   - notebook: 07_targeted
-    parameters: {eps_list: [0.1], steps: 2}
+    parameters: {eps_list: [0.1], steps: 2, target_seeds: [0, 1]}
   - notebook: 08_depth
     parameters: {modalities: [depth], depth_sigmas: [2]}
   - notebook: 09_transferability
     parameters: {surrogates: [default, random], front_ends: [orb]}
+  - notebook: 10_breakpoints
+    # xfeat: the white box needs the front end's own network; 8 frames, one seed, a coarse search
+    parameters: {sequence: synthetic, frames: 8, seeds: [0], profiles: [vo], front_ends: [xfeat], steps: 1,
+                 rel_tol: 3.0}

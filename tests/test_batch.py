@@ -218,8 +218,12 @@ def test_killed_workers_fail_their_job_and_the_batch_goes_on(tmp_path: Path, nb_
     assert res["flaky"].status == "done" and res["flaky"].retries == 1
     # The finished jobs' results are written, the killed job is recorded, nothing temporary stays behind.
     assert list(json.loads((out / "results.json").read_text())["jobs"]) == ["flaky"]
-    recorded = {j["name"]: j for j in json.loads((out / "batch.json").read_text())["jobs"]}
+    batch = json.loads((out / "batch.json").read_text())
+    recorded = {j["name"]: j for j in batch["jobs"]}
     assert recorded["dies"]["status"] == "failed" and recorded["flaky"]["retries"] == 1
+    # The invocation's own record, for the report: its wall time covers its jobs, and where it ran.
+    assert batch["wall_seconds"] >= max(j["seconds"] for j in batch["jobs"]) and batch["workers"] == 1
+    assert batch["machine"] and batch["git_sha"] and batch["started"]
     assert not [p.name for p in (out / "notebooks").iterdir() if p.name.startswith(".")]
 
 

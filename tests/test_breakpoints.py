@@ -120,3 +120,30 @@ def test_search_runs_on_real_frames(xyz_head, tmp_path):
     if broke:
         assert bp.curve[bp.eps_star].lost_fraction >= LOST_FRACTION
     assert math.isfinite(bp.curve[EPS_MAX].median_inliers)
+
+
+def test_break_point_table_pairs_seeds_reuses_runs_and_flattens(xyz_head, tmp_path):
+    """The notebook's and the benchmark's table: clean + noise search per seed, paired cells, rerun reuses every
+    run (no new run directory), and the flat rows carry one row per (profile, front end, attack)."""
+    from advslam.breakpoints import break_point_table, curve_rows, table_rows
+
+    lines: list[str] = []
+    kw = dict(frames=4, seeds=(0, 1), profiles=("vo",), features=("orb",), attacks=("noise", "whitebox"),
+              rel_tol=3.0)
+    record: list[dict] = []
+    table = break_point_table(xyz_head, tmp_path, log=lines.append, record=record, **kw)
+    cell = table["vo"]["orb"]
+    assert list(cell) == ["noise"]  # orb has no network of its own: the white box is skipped, and said so
+    assert any("no white box" in line for line in lines)
+    assert cell["noise"]["seeds"] == [0, 1] and cell["noise"]["curve"][0]["eps"] == 0.0  # the clean runs
+    runs = sorted(p.parent for p in tmp_path.rglob("frames.csv"))
+    assert len(runs) == sum(1 for line in lines if "seed" in line) == len(record)
+    assert all(r["code_version"] and r["git_sha"] for r in record)  # what the notebook's provenance scrap holds
+    again: list[str] = []
+    assert break_point_table(xyz_head, tmp_path, log=again.append, **kw) == table
+    assert sorted(p.parent for p in tmp_path.rglob("frames.csv")) == runs
+    rows = table_rows(table)
+    assert [(r["profile"], r["features"], r["attack"], r["seeds"]) for r in rows] == [("vo", "orb", "noise", 2)]
+    assert {r["attack"] for r in curve_rows(table)} == {"noise"}
+    with pytest.raises(ConfigError, match="unknown"):
+        break_point_table(xyz_head, tmp_path, attacks=("fgsm",))

@@ -201,3 +201,56 @@ def test_reference_cells_are_numbers_or_null_and_a_filled_cell_is_shown(tmp_path
     df, empty = tables["table1_ate"]
     assert df.loc["All-frames, fr1_room", "eps=0.1"] == f"{0.5:.4g} m · {paper.NOT_RUN}"
     assert "All-frames, fr1_room" not in empty and "All-frames, fr1_desk" in empty
+
+
+# ---- the batch's wall time, the clean spread, the break points ----------------------------------------------
+
+def test_readme_states_the_batch_wall_time_and_where_the_time_went(tmp_path: Path) -> None:
+    (tmp_path / "results.json").write_text(json.dumps(_grid(0.002, [0.001, 0.0012])))
+    assert main(["report", "--out", str(tmp_path)]) == 0
+    assert "wall time unknown" in (tmp_path / "README.md").read_text()  # no batch.json: said, not invented
+    jobs = [{"name": "02", "status": "done", "seconds": 600.0}, {"name": "10", "status": "done", "seconds": 1800.0}]
+    (tmp_path / "batch.json").write_text(json.dumps({"params_file": "params/offline.yaml", "wall_seconds": 1500.0,
+                                                     "workers": 2, "machine": "Linux x86_64 (2 cpus)",
+                                                     "git_sha": "f" * 40, "started": "t", "jobs": jobs}))
+    assert main(["report", "--out", str(tmp_path)]) == 0
+    readme = (tmp_path / "README.md").read_text()
+    assert "wall time 25.0 min" in readme and "40.0 min of notebook time" in readme
+    assert "one uninterrupted batch" in readme and "(2 cpus) with 2 worker(s)" in readme
+    assert readme.index("| 10 | done | 30.0 |") < readme.index("| 02 | done | 10.0 |")  # longest first
+    jobs[0]["status"] = "skipped"
+    (tmp_path / "batch.json").write_text(json.dumps({"wall_seconds": 1.0, "jobs": jobs}))
+    assert main(["report", "--out", str(tmp_path)]) == 0
+    assert "one uninterrupted" not in (tmp_path / "README.md").read_text()
+
+
+def test_clean_spread_table_gives_mean_ci_and_cv_per_sequence() -> None:
+    import pandas as pd
+
+    from advslam.report import spread_table
+
+    ates = [0.010, 0.012, 0.011, 0.013, 0.009]
+    df = pd.DataFrame({"sequence": "fr1_xyz", "ate_mean_origin_m": ates, "ate_rmse_se3_m": ates,
+                       "untracked_pct": 0.0})
+    t = spread_table(df)
+    assert t.loc["fr1_xyz", "seeds"] == 5
+    assert t.loc["fr1_xyz", "ate_mean_origin_m mean"] == pytest.approx(sum(ates) / 5)
+    low, high = (float(x) for x in t.loc["fr1_xyz", "ate_mean_origin_m 95% CI"].split("–"))
+    assert min(ates) <= low < sum(ates) / 5 < high <= max(ates)
+    assert t.loc["fr1_xyz", "ate_mean_origin_m cv %"] == pytest.approx(100 * pd.Series(ates).std() / (sum(ates) / 5))
+
+
+def test_an_adaptive_schedule_is_also_set_against_its_schedule_control() -> None:
+    from advslam import findings
+
+    def row(run, method, schedule, ate, seed=0):
+        return {"sequence": "fr1_xyz", "run": run, "method": method, "eps": 0.1, "seed": seed, "schedule": schedule,
+                "surrogate": "tflite:m", "ate_mean_origin_m": ate, "untracked_pct": 0.0, "attacked_frac": 0.4}
+    rows = [row("base", "none", "all", 0.01), row("ta", "fgsm", "time", 0.05)]
+    rows += [row(f"n{s}", "noise", "time", 0.01 + s / 1000, s) for s in range(5)]
+    rows += [row(f"r{s}", "fgsm", "random", 0.02 + s / 1000, s) for s in range(5)]
+    results = {"jobs": {"04": {"notebook": "04_time_adaptive", "parameters": {}, "scraps": {"time_adaptive": rows}}}}
+    found = list(findings.findings(results))
+    assert [f.control_name for f in found] == ["noise", "random frames"]  # the random-frames runs are no attack
+    assert all(f.verdict == findings.BEYOND for f in found) and found[1].control.n == 5
+    assert "against random frames" in found[1].sentence and "larger than random frames" in found[1].sentence

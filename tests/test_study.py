@@ -198,3 +198,20 @@ def test_keypoint_stats_count_correct_matches_of_the_clean_keypoints() -> None:
     assert stats["n_clean"] == stats["n_attacked"] == 8
     assert stats["matched_frac"] == 6 / 8 and stats["repeatability"] == study.repeatability(kp, moved)
     assert study.keypoint_stats(clean, clean)["matched_frac"] == 1.0
+
+
+def test_slam_overrides_get_a_run_directory_of_their_own_and_the_default_keeps_its_own() -> None:
+    attack = study.AttackConfig()
+    plain = study.run_dir("runs", "seq", attack, "xfeat", 20)
+    assert plain == study.run_dir("runs", "seq", attack, "xfeat", 20, {})  # no overrides: the old key
+    seeded = {s: study.run_dir("runs", "seq", attack, "xfeat", 20, {"seed": s}) for s in (1, 2)}
+    assert len({plain, *seeded.values()}) == 3 and all(p.parent == plain.parent for p in seeded.values())
+
+
+def test_clean_spread_runs_the_clean_run_once_per_ransac_seed(tmp_path: Path) -> None:
+    ctx = study.setup("synthetic", frames=6, runs_dir=tmp_path, features="orb")
+    spread = ctx.clean_spread([0, 3])
+    assert list(spread["slam_seed"]) == [0, 3] and set(spread["method"]) == {"none"}
+    assert ctx.clean_spread([0])["out_dir"].iloc[0] == spread["out_dir"].iloc[0]  # seed 0: the grid's baseline
+    with pytest.raises(ConfigError, match="at least one"):
+        ctx.clean_spread([])

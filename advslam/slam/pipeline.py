@@ -38,7 +38,7 @@ from advslam.slam.loophook import LoopCloser, apply_correction
 from advslam.slam.map import Keyframe, Map
 from advslam.slam.matching import match_descriptors
 from advslam.slam.profiles import PROFILES, SWITCHES
-from advslam.slam.state import Evidence, PoseSource, TrackingState, TrackingStateMachine
+from advslam.slam.state import MAP_INITIALISED, Evidence, PoseSource, TrackingState, TrackingStateMachine
 from advslam.slam.tracking import max_descriptor_distance, optimize_pose, search_by_projection
 
 logger = logging.getLogger(__name__)
@@ -357,7 +357,7 @@ class Slam:
             return
         T = np.eye(4)
         kf = self._insert_keyframe(frame, rec, feats, uv, z, T, {}, self._prepare(frame))
-        d = self.machine.commit(TrackingState.TRACKED, PoseSource.PNP, "map initialised")
+        d = self.machine.commit(TrackingState.TRACKED, PoseSource.PNP, MAP_INITIALISED)
         self._fill_decision(rec, d)
         self._set_pose(rec, kf, T)
         rec.keyframe = True

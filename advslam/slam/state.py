@@ -41,6 +41,10 @@ from dataclasses import dataclass
 logger = logging.getLogger(__name__)
 
 
+#: The reason frames.csv gives a frame that (re)initialises the map: it estimates no pose (0 PnP inliers).
+MAP_INITIALISED = "map initialised"
+
+
 class TrackingState(str, enum.Enum):
     TRACKED = "TRACKED"
     LOST = "LOST"
