@@ -307,3 +307,29 @@ def matrix_figure(table: pd.DataFrame, label: str, title: str = "") -> plt.Figur
     ax.set_ylabel(table.index.name or "")
     ax.set_title(title)
     return fig
+
+
+def ratio_to_control_figure(summary: pd.DataFrame, gate_ratio: float | None = None, goal_ratio: float | None = None,
+                            title: str = "") -> plt.Figure:
+    """Horizontal bars: each attack's median PnP inliers as a fraction of the control's (``ratio_mean``, with
+    its CI ``ratio_ci_low``/``ratio_ci_high`` as whiskers; :func:`advslam.whitebox.summarize`), strongest on top;
+    vertical lines at the LOST gate's ratio (inliers below which a frame is LOST) and at the goal."""
+    s = summary.iloc[::-1]  # barh draws bottom-up: the strongest (first) row on top
+    y = np.arange(len(s))
+    mean = s["ratio_mean"].to_numpy(float)
+    low = np.nan_to_num(mean - s["ratio_ci_low"].to_numpy(float), nan=0.0)
+    high = np.nan_to_num(s["ratio_ci_high"].to_numpy(float) - mean, nan=0.0)
+    colors = {"white box": "tab:red", "transfer": "tab:blue", "control": "tab:gray", "clean": "tab:green"}
+    fig, ax = plt.subplots(figsize=(7, 0.35 * len(s) + 1.5))
+    ax.barh(y, mean, xerr=[low, high], capsize=3, color=[colors.get(k, "tab:blue") for k in s["kind"]])
+    ax.set_yticks(y, list(s["attack"]))
+    if gate_ratio is not None:
+        ax.axvline(gate_ratio, color="k", ls="--", lw=1, label=f"LOST gate ({gate_ratio:.2f})")
+    if goal_ratio is not None:
+        ax.axvline(goal_ratio, color="tab:red", ls=":", lw=1, label=f"goal ({goal_ratio:.2f})")
+    if gate_ratio is not None or goal_ratio is not None:
+        ax.legend(loc="lower right", fontsize=8)
+    ax.set_xlabel("median PnP inliers / luma-matched noise control's (95 % CI over seeds)")
+    ax.set_title(title)
+    fig.tight_layout()
+    return fig
