@@ -48,7 +48,7 @@ def test_summarize_needs_a_control_for_every_seed():
                 {whitebox.CONTROL: "control", "a": "transfer"})
     with pytest.raises(ConfigError, match="seed"):
         whitebox.summarize(df)
-    with pytest.raises(ConfigError, match="control"):
+    with pytest.raises(ConfigError, match="no .* rows to divide by"):
         whitebox.summarize(df[df["attack"] == "a"])
 
 
