@@ -328,7 +328,7 @@ def ratio_to_control_figure(summary: pd.DataFrame, gate_ratio: float | None = No
     if goal_ratio is not None:
         ax.axvline(goal_ratio, color="tab:red", ls=":", lw=1, label=f"goal ({goal_ratio:.2f})")
     if gate_ratio is not None or goal_ratio is not None:
-        ax.legend(loc="lower right", fontsize=8)
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1), fontsize=8)  # clear of the bars
     ax.set_xlabel("median PnP inliers / luma-matched noise control's (95 % CI over seeds)")
     ax.set_title(title)
     fig.tight_layout()
