@@ -332,6 +332,7 @@ def margin_curve_figure(curves: pd.DataFrame, gates: Mapping[str, int], title: s
     axes[0][0].set_ylabel("PnP inliers per frame")
     axes[0][-1].legend(fontsize=7)
     fig.suptitle(title)
+    return fig
 
 
 def ratio_to_control_figure(summary: pd.DataFrame, gate_ratio: float | None = None, goal_ratio: float | None = None,

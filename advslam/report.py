@@ -189,6 +189,18 @@ def batch_markdown(path: Path) -> list[str]:
     return lines
 
 
+def whitebox_table(results: dict) -> pd.DataFrame:
+    """Notebook 11's summary, one row per (sequence, attack), strongest first within a sequence."""
+    df = scrap_frame(results, "whitebox_summary")
+    if df.empty:
+        return df
+    seq = {job: e["parameters"].get("sequence", job) for job, e in results["jobs"].items()}
+    df = df.assign(sequence=df["job"].map(seq))
+    cols = ["sequence", "attack", "kind", "seeds", "ratio_mean", "ratio_ci_low", "ratio_ci_high",
+            "median_inliers_mean", "lost_pct_mean", "ate_rmse_mean", "goal_met"]
+    return df[[c for c in cols if c in df]].set_index(["sequence", "attack"])
+
+
 def markdown_table(df: pd.DataFrame, digits: int = 4) -> str:
     # By hand: pandas' to_markdown needs `tabulate`, a dependency for ten lines of pipe table.
     if df.empty:
@@ -274,6 +286,8 @@ def write_report(results_path: str | Path, out: str | Path) -> dict:
         "clean_spread": (spread_table(scrap_frame(results, "clean_spread")),
                          "The clean run's own spread over SLAM (RANSAC) seeds"),
         "table3_detections": (detection_table(results), "Table 3: detection statistics"),
+        "whitebox_transfer": (whitebox_table(results), "White box vs transfer: median inliers as a fraction of the "
+                                                       "luma-matched noise control's, per-seed pairs (notebook 11)"),
         "breakpoints": (breakpoint_table(results), "Break points: eps* (>= 5 % LOST), advantage over noise, "
                                                    "margin left (notebook 10)"),
         "transfer_ate_increase": (transfer_table(results),

@@ -1,40 +1,48 @@
 description: >
-  The study's grid, offline: the shared 150 real frames of TUM fr1_xyz and the synthetic sequence, the study's
-  five eps, three noise seeds. About 1.5 h on 2 cores with `--workers 2` (measured over interrupted runs
-  that reused each other's cache, not in one go); `python benchmarks/attack_grid.py` fills much of its cache.
+  The study's grid, offline: the shared real heads of TUM fr1_xyz (150 frames) and fr1_rpy (200 frames) and the
+  synthetic sequence, the study's five eps for All-frames, every attack beside its controls over five seeds,
+  the break points and the white box vs the transfer ladder. Jobs are listed longest first, so that
+  `--workers 2` keeps both cores busy to the end; `reports/README.md` (section Batch) gives the wall time and
+  each job's minutes. Some grids are thinned against params/paper.yaml (fewer rates, depth budgets, targeted
+  eps, transfer frames) to keep one uninterrupted run near an hour on 2 cores.
 defaults:
   frames: 150
   features: xfeat
   resolution: native
-  noise_seeds: [0, 1, 2]
+  noise_seeds: [0, 1, 2, 3, 4]
 jobs:
-  - notebook: 00_quickstart
-    parameters: {sequence: synthetic, frames: 120}
-  - notebook: 01_perturbations
-    parameters: {sequence: fr1_xyz_head150, eps_list: [0.05, 0.15]}
+  - notebook: 10_breakpoints
+    # PGD on xfeat costs ~3 s a frame per eps (10 steps): 20 frames x 5 seeds x ~5 eps per search
+    parameters: {sequence: fr1_rpy_head200, frames: 20, seeds: [0, 1, 2, 3, 4], profiles: [orbslam2, vo]}
+  - notebook: 11_whitebox_transfer
+    parameters: {sequence: fr1_xyz_head150, frames: 30, seeds: [0, 1, 2, 3, 4], profile: orbslam2}
   - notebook: 02_all_frames
     name: 02_all_frames_fr1_xyz_head150
     parameters: {sequence: fr1_xyz_head150, eps_list: [0.005, 0.05, 0.1, 0.15, 0.3]}
   - notebook: 02_all_frames
     name: 02_all_frames_synthetic
     parameters: {sequence: synthetic, eps_list: [0.005, 0.05, 0.1, 0.15, 0.3]}
+  - notebook: 09_transferability
+    # 40 frames: ALIKED and DISK track at ~1.5 and ~0.7 frames/s on 2 cores
+    parameters: {sequence: fr1_xyz_head150, frames: 40}
+  - notebook: 08_depth
+    parameters: {sequence: fr1_xyz_head150, eps: 0.05, depth_sigmas: [0.5, 2, 8]}
   - notebook: 03_rate
-    parameters: {sequence: fr1_xyz_head150}
-  - notebook: 04_time_adaptive
-    parameters: {sequence: fr1_xyz_head150}
+    parameters: {sequence: fr1_xyz_head150, rates: ["1", "1/2", "1/4", "1/7"]}
+  - notebook: 07_targeted
+    # PGD costs `steps` gradients a frame per eps and label seed: two budgets, 5 steps, surrogate at 224 px
+    parameters: {sequence: fr1_xyz_head150, eps_list: [0.1, 0.3], steps: 5, resolution: resize}
   - notebook: 05_spatial
     name: 05_spatial_fr1_xyz_head150
     parameters: {sequence: fr1_xyz_head150}
   - notebook: 05_spatial
     name: 05_spatial_synthetic
     parameters: {sequence: synthetic}
+  - notebook: 04_time_adaptive
+    parameters: {sequence: fr1_xyz_head150}
   - notebook: 06_features
     parameters: {sequence: fr1_xyz_head150, frame_index: 30}
-  - notebook: 07_targeted
-    # PGD costs `steps` gradients a frame per eps: three budgets, 5 steps, surrogate at 224 px keep it ~15 min
-    parameters: {sequence: fr1_xyz_head150, eps_list: [0.05, 0.15, 0.3], steps: 5, resolution: resize}
-  - notebook: 08_depth
-    parameters: {sequence: fr1_xyz_head150, eps: 0.05}
-  - notebook: 09_transferability
-    # 60 frames: ALIKED and DISK track at ~1.5 and ~0.7 frames/s on 2 cores
-    parameters: {sequence: fr1_xyz_head150, frames: 60}
+  - notebook: 01_perturbations
+    parameters: {sequence: fr1_xyz_head150, eps_list: [0.05, 0.15]}
+  - notebook: 00_quickstart
+    parameters: {sequence: synthetic, frames: 120}

@@ -2,13 +2,14 @@ description: >
   The study's full grid on the five TUM fr1 sequences of its Tables 1-3 (downloaded into data/ by
   `advslam batch params/paper.yaml --download`, i.e. `make reproduce`): All-frames FGSM at the five eps,
   frame-rate, time- and spatially-adaptive schedules, targeted PGD, depth and transfer, every attack
-  beside the random-sign control over three seeds. Hours on a CPU: use --workers or a Dask cluster.
+  beside the random-sign control over five seeds, the break points and the white box vs the
+  transfer ladder per sequence. Hours on a CPU: use --workers or a Dask cluster.
 download: [fr1_360, fr1_desk, fr1_desk2, fr1_floor, fr1_room]
 defaults:
   frames: null
   features: xfeat
   resolution: native
-  noise_seeds: [0, 1, 2]
+  noise_seeds: [0, 1, 2, 3, 4]
 jobs:
   - notebook: 00_quickstart
     parameters: {sequence: synthetic, frames: 300}
@@ -121,3 +122,33 @@ jobs:
   - notebook: 09_transferability
     name: 09_transferability_fr1_room
     parameters: {sequence: fr1_room}
+  - notebook: 10_breakpoints
+    name: 10_breakpoints_fr1_360
+    parameters: {sequence: fr1_360, frames: 60}
+  - notebook: 10_breakpoints
+    name: 10_breakpoints_fr1_desk
+    parameters: {sequence: fr1_desk, frames: 60}
+  - notebook: 10_breakpoints
+    name: 10_breakpoints_fr1_desk2
+    parameters: {sequence: fr1_desk2, frames: 60}
+  - notebook: 10_breakpoints
+    name: 10_breakpoints_fr1_floor
+    parameters: {sequence: fr1_floor, frames: 60}
+  - notebook: 10_breakpoints
+    name: 10_breakpoints_fr1_room
+    parameters: {sequence: fr1_room, frames: 60}
+  - notebook: 11_whitebox_transfer
+    name: 11_whitebox_transfer_fr1_360
+    parameters: {sequence: fr1_360, frames: 100}
+  - notebook: 11_whitebox_transfer
+    name: 11_whitebox_transfer_fr1_desk
+    parameters: {sequence: fr1_desk, frames: 100}
+  - notebook: 11_whitebox_transfer
+    name: 11_whitebox_transfer_fr1_desk2
+    parameters: {sequence: fr1_desk2, frames: 100}
+  - notebook: 11_whitebox_transfer
+    name: 11_whitebox_transfer_fr1_floor
+    parameters: {sequence: fr1_floor, frames: 100}
+  - notebook: 11_whitebox_transfer
+    name: 11_whitebox_transfer_fr1_room
+    parameters: {sequence: fr1_room, frames: 100}

@@ -30,3 +30,5 @@ jobs:
     # xfeat: the white box needs the front end's own network; 8 frames, one seed, a coarse search
     parameters: {sequence: synthetic, frames: 8, seeds: [0], profiles: [vo], front_ends: [xfeat], steps: 1,
                  rel_tol: 3.0}
+  - notebook: 11_whitebox_transfer
+    parameters: {sequence: synthetic, frames: 8, steps: 2, seeds: [0], ladder: ["fgsm mnv2"]}

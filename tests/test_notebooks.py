@@ -255,3 +255,19 @@ if __name__ == "__main__":
                  f"{QUICKSTART.relative_to(ROOT)})")
     with tempfile.TemporaryDirectory() as tmp:
         _write_quickstart(Path(tmp))
+
+
+@pytest.mark.parametrize("notebook", sorted(p.name for p in (ROOT / "notebooks").glob("*.ipynb")))
+def test_papermill_sees_every_parameter_the_cell_declares(notebook) -> None:
+    """papermill's parser drops a line it cannot read (an '=' in the help comment is enough) and the batch then
+    refuses that parameter: every assignment of the parameters cell must come back, typed, with its help."""
+    import nbformat
+    import papermill
+
+    nb = nbformat.read(str(ROOT / "notebooks" / notebook), as_version=4)
+    (cell,) = [c for c in nb.cells if "parameters" in c.metadata.get("tags", [])]
+    declared = [line.split(":")[0].split("=")[0].strip() for line in cell.source.splitlines()
+                if line.strip() and not line.startswith((" ", "#"))]
+    seen = papermill.inspect_notebook(str(ROOT / "notebooks" / notebook))
+    assert list(seen) == declared
+    assert all(p["inferred_type_name"] != "None" and p["help"] for p in seen.values())
