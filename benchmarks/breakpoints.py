@@ -17,15 +17,14 @@ searches of different profiles visit the same log-eps grid points and reuse each
 
 Cost and defaults (sized for <= 30 min on 2 cores). A search tries eps = 0.30 and then ``ceil(log2(1 / tol_u))``
 midpoints, tol_u = log(1 + rel_tol) / log(0.30 / (1/255)): 4 at the default rel_tol 0.35 (the grid's eps* is
-within 31 % of the true one), 5 runs per search. Measured on this 2-core machine (shared with other work), 20
-frames x 2 seeds x profiles orbslam2 + vo took 671 s: PGD on xfeat ~2.6 s per frame per eps (10 steps), SLAM
-~0.2 s per frame, FGSM one gradient per frame in all; the vo searches visited only grid points orbslam2 had
-already run, so their PGD came from the bank. Time scales with frames x seeds, so the defaults, 30 frames
-(5 % LOST = 2 frames) x 2 seeds, take ~17 min, and <= 25 min when the second profile's searches part from the
-first's (up to 3 new PGD runs per seed). Two seeds make a CI of two values (often none: a cell needs every
-seed to break for an advantage); the issue's >= 5 seeds cost ``--seeds 5`` (~45 min).
+within 31 % of the true one), 5 runs per search. PGD on xfeat costs ~2.6 s per frame per eps (10 steps), SLAM
+~0.2 s per frame, FGSM one gradient per frame in all; the vo searches mostly visit grid points orbslam2 has
+already run, so their PGD comes from the bank. Time scales with frames x seeds: 20 frames x 2 seeds took 671 s
+on this 2-core machine, so the defaults, 20 frames (5 % LOST = 1 frame) x 5 seeds (the issue's minimum for a
+CI), take ~28 min. The batch's ``10_breakpoints`` job (params/offline.yaml) runs exactly these defaults through
+the same :func:`advslam.breakpoints.break_point_table`; its minutes are in reports/README.md (section Batch).
 
-Usage: ``python benchmarks/breakpoints.py [SEQ_DIR] [--frames 30] [--seeds 2] [--profiles orbslam2 vo]
+Usage: ``python benchmarks/breakpoints.py [SEQ_DIR] [--frames 20] [--seeds 5] [--profiles orbslam2 vo]
 [--features xfeat] [--attacks whitebox,transfer,noise] [--rel-tol 0.35] [--steps 10] [--out DIR]``. Progress goes
 to stderr; the last stdout line is one JSON object ``{profile: {front_end: {attack: {eps_star, eps_star_noise,
 advantage, ci95, margin, curve, ...}}}}``.
@@ -48,9 +47,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("seq", nargs="?", default="fr1_rpy_head200",
                     help="TUM sequence directory or name (default: the shared fr1_rpy head)")
-    ap.add_argument("--frames", type=int, default=30)
+    ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--start", type=int, default=0)
-    ap.add_argument("--seeds", type=int, default=2, help="seeds 0..K-1 (noise, PGD start, RANSAC)")
+    ap.add_argument("--seeds", type=int, default=5, help="seeds 0..K-1 (noise, PGD start, RANSAC)")
     ap.add_argument("--profiles", nargs="+", default=["orbslam2", "vo"])
     ap.add_argument("--features", nargs="+", default=["xfeat"], help="front ends")
     ap.add_argument("--attacks", default=",".join(ATTACKS), help=f"comma-separated, of {', '.join(ATTACKS)}")
