@@ -3,8 +3,10 @@ description: >
   synthetic sequence, the study's five eps for All-frames, every attack beside its controls over five seeds,
   the break points and the white box vs the transfer ladder. Jobs are listed longest first, so that
   `--workers 2` keeps both cores busy to the end; `reports/README.md` (section Batch) gives the wall time and
-  each job's minutes. Some grids are thinned against params/paper.yaml (fewer rates, depth budgets, targeted
-  eps, transfer frames) to keep one uninterrupted run near an hour on 2 cores.
+  each job's minutes. The All-frames grid runs on the whole 150-frame head; the schedule, targeted and depth
+  notebooks on its first 60 frames and the transfer matrix on 20 (ALIKED and DISK track at ~1 and ~0.5
+  frames/s on one core), with fewer rates, depth budgets and targeted eps than params/paper.yaml: about 2 h
+  of notebook time, i.e. ~1 h on 2 cores, of which the two PGD-heavy jobs (10, 11) are 1.5 h.
 defaults:
   frames: 150
   features: xfeat
@@ -19,27 +21,23 @@ jobs:
   - notebook: 02_all_frames
     name: 02_all_frames_fr1_xyz_head150
     parameters: {sequence: fr1_xyz_head150, eps_list: [0.005, 0.05, 0.1, 0.15, 0.3]}
-  - notebook: 02_all_frames
-    name: 02_all_frames_synthetic
-    parameters: {sequence: synthetic, eps_list: [0.005, 0.05, 0.1, 0.15, 0.3]}
-  - notebook: 09_transferability
-    # 40 frames: ALIKED and DISK track at ~1.5 and ~0.7 frames/s on 2 cores
-    parameters: {sequence: fr1_xyz_head150, frames: 40}
   - notebook: 08_depth
-    parameters: {sequence: fr1_xyz_head150, eps: 0.05, depth_sigmas: [0.5, 2, 8]}
-  - notebook: 03_rate
-    parameters: {sequence: fr1_xyz_head150, rates: ["1", "1/2", "1/4", "1/7"]}
+    parameters: {sequence: fr1_xyz_head150, frames: 60, eps: 0.05, depth_sigmas: [0.5, 2, 8]}
   - notebook: 07_targeted
     # PGD costs `steps` gradients a frame per eps and label seed: two budgets, 5 steps, surrogate at 224 px
-    parameters: {sequence: fr1_xyz_head150, eps_list: [0.1, 0.3], steps: 5, resolution: resize}
+    parameters: {sequence: fr1_xyz_head150, frames: 60, eps_list: [0.1, 0.3], steps: 5, resolution: resize}
+  - notebook: 03_rate
+    parameters: {sequence: fr1_xyz_head150, frames: 60, rates: ["1", "1/2", "1/4", "1/7"]}
+  - notebook: 09_transferability
+    parameters: {sequence: fr1_xyz_head150, frames: 20}
   - notebook: 05_spatial
     name: 05_spatial_fr1_xyz_head150
-    parameters: {sequence: fr1_xyz_head150}
+    parameters: {sequence: fr1_xyz_head150, frames: 60}
   - notebook: 05_spatial
     name: 05_spatial_synthetic
-    parameters: {sequence: synthetic}
+    parameters: {sequence: synthetic, frames: 60}
   - notebook: 04_time_adaptive
-    parameters: {sequence: fr1_xyz_head150}
+    parameters: {sequence: fr1_xyz_head150, frames: 60}
   - notebook: 06_features
     parameters: {sequence: fr1_xyz_head150, frame_index: 30}
   - notebook: 01_perturbations
