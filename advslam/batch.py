@@ -485,6 +485,25 @@ def download_sequences(names: Iterable[str], data_dir: str | Path) -> list[Path]
     return [download_tum(name, data_dir) for name in names]
 
 
+def batch_records(out: str | Path) -> list[Path]:
+    """The invocation records in ``out``, oldest first: ``batch.1.json``, ``batch.2.json``, ..., ``batch.json``."""
+    out = Path(out)
+    older = sorted((p for p in out.glob("batch.*.json") if p.stem.split(".")[1].isdigit()),
+                   key=lambda p: int(p.stem.split(".")[1]))
+    return older + ([out / "batch.json"] if (out / "batch.json").is_file() else [])
+
+
+def archive_batch_record(out: Path) -> Path | None:
+    """Move ``out/batch.json`` (the previous invocation's record) to the next free ``batch.N.json``."""
+    current = out / "batch.json"
+    if not current.is_file():
+        return None
+    n = 1 + max([int(p.stem.split(".")[1]) for p in batch_records(out)[:-1]], default=0)
+    target = out / f"batch.{n}.json"
+    os.replace(current, target)
+    return target
+
+
 def run_batch(params: str | Path, out: str | Path = "reports", *, scheduler: str | None = None,
               workers: int = 1, download: bool = False, data_dir: str | Path = "data", force: bool = False,
               progress: bool = True, only: Iterable[str] | None = None, cwd: str | Path | None = None,
@@ -514,7 +533,10 @@ def run_batch(params: str | Path, out: str | Path = "reports", *, scheduler: str
         if (Path(out) / "notebooks").is_dir():  # something may have run
             collect_results(cfg.jobs, out)
             # This invocation's own record (results.json keeps the scraps of every job, also earlier ones'):
-            # its wall time, where it ran and which jobs it executed rather than found done.
+            # its wall time, where it ran and which jobs it executed rather than found done. The record of an
+            # earlier invocation into the same directory is kept as batch.N.json, so a resumed batch still
+            # says which invocation ran each job and how long it took.
+            archive_batch_record(Path(out))
             atomic_write_json(Path(out) / "batch.json",
                               {"params_file": str(cfg.path), "params_sha256": sha256_file(cfg.path),
                                "started": started, "wall_seconds": round(time.perf_counter() - t0, 1),

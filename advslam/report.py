@@ -166,26 +166,36 @@ def breakpoint_table(results: dict) -> pd.DataFrame:
     return df.drop(columns="job").set_index(["sequence", "profile", "features", "attack"])
 
 
-def batch_markdown(path: Path) -> list[str]:
-    """The Batch section from ``batch.json`` (the last ``advslam batch`` into this directory): its wall time,
-    machine and workers, whether it ran every job itself (one uninterrupted batch) or found some done, and
-    where the time went, job by job."""
-    if not path.is_file():
-        return ["", "## Batch", "", f"_no {path.name} beside the results: wall time unknown_"]
-    b = json.loads(path.read_text())
-    jobs = sorted(b.get("jobs", []), key=lambda j: -float(j.get("seconds") or 0))
-    status = pd.Series([j["status"] for j in jobs]).value_counts().to_dict() if jobs else {}
-    wall = b.get("wall_seconds")
-    busy = sum(float(j.get("seconds") or 0) for j in jobs)
-    whole = status.get("done", 0) == len(jobs) and jobs
-    lines = ["", "## Batch", "",
-             f"- `advslam batch {b.get('params_file', '?')}` started {b.get('started', '?')} at "
-             f"`{b.get('git_sha', '?')}` on {b.get('machine', '?')} with {b.get('workers', '?')} worker(s): "
-             + (f"wall time {wall / 60:.1f} min" if isinstance(wall, (int, float)) else "wall time not recorded")
-             + f", {busy / 60:.1f} min of notebook time.",
-             f"- {'one uninterrupted batch: every job executed in it' if whole else 'jobs by status: ' + str(status)}.",
-             "", "| job | status | minutes |", "|---|---|---|"]
-    lines += [f"| {j['name']} | {j['status']} | {float(j.get('seconds') or 0) / 60:.1f} |" for j in jobs]
+def batch_markdown(out: Path) -> list[str]:
+    """The Batch section from the invocation records in ``out`` (``batch.json``, and ``batch.N.json`` of earlier
+    invocations into it, :func:`advslam.batch.batch_records`): each invocation's wall time, machine, workers
+    and commit; whether one invocation ran every job itself (one uninterrupted batch); and where the time went,
+    job by job, from the invocation that executed the job."""
+    from advslam.batch import batch_records
+
+    records = [(p.name, json.loads(p.read_text())) for p in batch_records(out)]
+    if not records:
+        return ["", "## Batch", "", "_no batch.json beside the results: wall time unknown_"]
+    lines = ["", "## Batch", ""]
+    ran: dict[str, tuple[str, float]] = {}
+    for name, b in records:
+        jobs = b.get("jobs", [])
+        status = pd.Series([j["status"] for j in jobs]).value_counts().to_dict() if jobs else {}
+        wall = b.get("wall_seconds")
+        busy = sum(float(j.get("seconds") or 0) for j in jobs if j["status"] == "done")
+        whole = bool(jobs) and status.get("done", 0) == len(jobs)
+        lines.append(
+            f"- `{name}`: `advslam batch {b.get('params_file', '?')}` started {b.get('started', '?')} at "
+            f"`{b.get('git_sha', '?')}` on {b.get('machine', '?')} with {b.get('workers', '?')} worker(s): "
+            + (f"wall time {wall / 60:.1f} min" if isinstance(wall, (int, float)) else "wall time not recorded")
+            + f", {busy / 60:.1f} min of notebook time; "
+            + ("one uninterrupted batch: every job executed in it." if whole else
+               "jobs by status: " + ", ".join(f"{v} {k}" for k, v in status.items()) + "."))
+        for j in jobs:
+            if j["status"] == "done":
+                ran[j["name"]] = (name, float(j.get("seconds") or 0))
+    lines += ["", "| job | executed by | minutes |", "|---|---|---|"]
+    lines += [f"| {job} | `{by}` | {sec / 60:.1f} |" for job, (by, sec) in sorted(ran.items(), key=lambda kv: -kv[1][1])]
     return lines
 
 
@@ -341,7 +351,7 @@ def write_report(results_path: str | Path, out: str | Path) -> dict:
     for job, entry in sorted(results["jobs"].items()):
         params = ", ".join(f"{k}={v}" for k, v in sorted(entry["parameters"].items()))
         lines.append(f"| {job} | {entry['notebook']} | {params} |")
-    lines += batch_markdown(Path(results_path).with_name("batch.json"))
+    lines += batch_markdown(Path(results_path).parent)
     batch = results.get("provenance") or {}
     check = check_provenance(results)
     lines += ["", "## Provenance", "",

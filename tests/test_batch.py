@@ -128,6 +128,11 @@ def test_batch_skips_resumes_and_collects(tmp_path: Path, nb_dir: Path) -> None:
     assert set(table["job"]) == {"ok", "crashy"}
     doubles = table[table["scrap"] == "double"].set_index("job")["value"].astype(int).to_dict()
     assert doubles == {"ok": 6, "crashy": 8}
+    # Each invocation's record is kept: the first one's says it ran "ok", the resumed one's that it ran "crashy".
+    from advslam.batch import batch_records
+
+    records = [{j["name"]: j["status"] for j in json.loads(p.read_text())["jobs"]} for p in batch_records(out)]
+    assert records == [{"ok": "done", "crashy": "failed"}, {"ok": "skipped", "crashy": "done"}]
 
     # Changed parameters invalidate only that job's notebook.
     params = _params(tmp_path, {"notebooks": str(nb_dir), "jobs": [
@@ -225,6 +230,18 @@ def test_killed_workers_fail_their_job_and_the_batch_goes_on(tmp_path: Path, nb_
     assert batch["wall_seconds"] >= max(j["seconds"] for j in batch["jobs"]) and batch["workers"] == 1
     assert batch["machine"] and batch["git_sha"] and batch["started"]
     assert not [p.name for p in (out / "notebooks").iterdir() if p.name.startswith(".")]
+
+
+def test_a_second_invocation_keeps_the_first_ones_record(tmp_path: Path) -> None:
+    from advslam.batch import archive_batch_record, batch_records
+
+    (tmp_path / "batch.json").write_text('{"jobs": [], "n": 1}')
+    assert archive_batch_record(tmp_path) == tmp_path / "batch.1.json"
+    (tmp_path / "batch.json").write_text('{"jobs": [], "n": 2}')
+    assert archive_batch_record(tmp_path) == tmp_path / "batch.2.json"
+    (tmp_path / "batch.json").write_text('{"jobs": [], "n": 3}')
+    assert [json.loads(p.read_text())["n"] for p in batch_records(tmp_path)] == [1, 2, 3]
+    assert archive_batch_record(tmp_path / "nothing-here") is None
 
 
 def test_no_workers_warns_then_gives_up(tmp_path: Path, nb_dir: Path, monkeypatch, caplog) -> None:

@@ -217,11 +217,16 @@ def test_readme_states_the_batch_wall_time_and_where_the_time_went(tmp_path: Pat
     readme = (tmp_path / "README.md").read_text()
     assert "wall time 25.0 min" in readme and "40.0 min of notebook time" in readme
     assert "one uninterrupted batch" in readme and "(2 cpus) with 2 worker(s)" in readme
-    assert readme.index("| 10 | done | 30.0 |") < readme.index("| 02 | done | 10.0 |")  # longest first
-    jobs[0]["status"] = "skipped"
-    (tmp_path / "batch.json").write_text(json.dumps({"wall_seconds": 1.0, "jobs": jobs}))
+    assert readme.index("| 10 | `batch.json` | 30.0 |") < readme.index("| 02 | `batch.json` | 10.0 |")  # longest first
+    # Resumed: the earlier invocation's record (batch.1.json) still says who ran job 02 and for how long.
+    (tmp_path / "batch.json").rename(tmp_path / "batch.1.json")
+    again = [{"name": "02", "status": "skipped", "seconds": 0.0}, {"name": "10", "status": "done", "seconds": 60.0}]
+    (tmp_path / "batch.json").write_text(json.dumps({"wall_seconds": 61.0, "jobs": again}))
     assert main(["report", "--out", str(tmp_path)]) == 0
-    assert "one uninterrupted" not in (tmp_path / "README.md").read_text()
+    readme = (tmp_path / "README.md").read_text()
+    assert "`batch.1.json`" in readme and "1 skipped" in readme and "| 02 | `batch.1.json` | 10.0 |" in readme
+    assert "| 10 | `batch.json` | 1.0 |" in readme  # the latest invocation that executed a job gives its minutes
+    assert readme.count("one uninterrupted batch") == 1  # only the first invocation ran every job of its own
 
 
 def test_clean_spread_table_gives_mean_ci_and_cv_per_sequence() -> None:
