@@ -525,10 +525,12 @@ def run_batch(params: str | Path, out: str | Path = "reports", *, scheduler: str
         download_sequences(cfg.download, data_dir)
     results: list[JobResult] = []
     started, t0 = time.strftime("%Y-%m-%dT%H:%M:%S%z"), time.perf_counter()
+    interrupted = True  # until run_jobs returns: Ctrl-C, a lost scheduler
     try:
         run_jobs(jobs, out, scheduler=scheduler, workers=workers, cwd=cwd, force=force, progress=progress,
                  on_result=results.append, connect_timeout=connect_timeout,
                  no_workers_timeout=no_workers_timeout)
+        interrupted = False
     finally:
         if (Path(out) / "notebooks").is_dir():  # something may have run
             collect_results(cfg.jobs, out)
@@ -540,6 +542,7 @@ def run_batch(params: str | Path, out: str | Path = "reports", *, scheduler: str
             atomic_write_json(Path(out) / "batch.json",
                               {"params_file": str(cfg.path), "params_sha256": sha256_file(cfg.path),
                                "started": started, "wall_seconds": round(time.perf_counter() - t0, 1),
+                               "interrupted": interrupted, "jobs_planned": [j.name for j in jobs],
                                "workers": workers, "scheduler": scheduler, "machine": provenance()["machine"],
                                "git_sha": git_sha(),
                                "jobs": [asdict(r) for r in sorted(results, key=lambda r: r.name)]})

@@ -166,11 +166,12 @@ def breakpoint_table(results: dict) -> pd.DataFrame:
     return df.drop(columns="job").set_index(["sequence", "profile", "features", "attack"])
 
 
-def batch_markdown(out: Path) -> list[str]:
+def batch_markdown(out: Path, jobs_in_results: Iterable[str] = ()) -> list[str]:
     """The Batch section from the invocation records in ``out`` (``batch.json``, and ``batch.N.json`` of earlier
     invocations into it, :func:`advslam.batch.batch_records`): each invocation's wall time, machine, workers
-    and commit; whether one invocation ran every job itself (one uninterrupted batch); and where the time went,
-    job by job, from the invocation that executed the job."""
+    and commit; whether one invocation ran every job of the results (``jobs_in_results``) itself and was not
+    interrupted (one uninterrupted batch); and where the time went, job by job, from the invocation that
+    executed the job (a later invocation may reuse runs an earlier one cached: its minutes are its own)."""
     from advslam.batch import batch_records
 
     records = [(p.name, json.loads(p.read_text())) for p in batch_records(out)]
@@ -183,18 +184,24 @@ def batch_markdown(out: Path) -> list[str]:
         status = pd.Series([j["status"] for j in jobs]).value_counts().to_dict() if jobs else {}
         wall = b.get("wall_seconds")
         busy = sum(float(j.get("seconds") or 0) for j in jobs if j["status"] == "done")
-        whole = bool(jobs) and status.get("done", 0) == len(jobs)
+        done = {j["name"] for j in jobs if j["status"] == "done"}
+        whole = bool(done) and not b.get("interrupted") and done >= set(jobs_in_results or done) \
+            and status.get("done", 0) == len(jobs)
         lines.append(
             f"- `{name}`: `advslam batch {b.get('params_file', '?')}` started {b.get('started', '?')} at "
             f"`{b.get('git_sha', '?')}` on {b.get('machine', '?')} with {b.get('workers', '?')} worker(s): "
             + (f"wall time {wall / 60:.1f} min" if isinstance(wall, (int, float)) else "wall time not recorded")
             + f", {busy / 60:.1f} min of notebook time; "
             + ("one uninterrupted batch: every job executed in it." if whole else
-               "jobs by status: " + ", ".join(f"{v} {k}" for k, v in status.items()) + "."))
+               "jobs by status: " + ", ".join(f"{v} {k}" for k, v in status.items())
+               + (" (interrupted)" if b.get("interrupted") else "")
+               + (f", {len(done)} of the {len(set(jobs_in_results))} jobs of the results"
+                  if jobs_in_results else "") + "."))
         for j in jobs:
             if j["status"] == "done":
                 ran[j["name"]] = (name, float(j.get("seconds") or 0))
-    lines += ["", "| job | executed by | minutes |", "|---|---|---|"]
+    lines += ["", "Per job, the invocation that executed it and its minutes there (runs it found in the run cache "
+              "cost it nothing):", "", "| job | executed by | minutes |", "|---|---|---|"]
     lines += [f"| {job} | `{by}` | {sec / 60:.1f} |" for job, (by, sec) in sorted(ran.items(), key=lambda kv: -kv[1][1])]
     return lines
 
@@ -351,7 +358,7 @@ def write_report(results_path: str | Path, out: str | Path) -> dict:
     for job, entry in sorted(results["jobs"].items()):
         params = ", ".join(f"{k}={v}" for k, v in sorted(entry["parameters"].items()))
         lines.append(f"| {job} | {entry['notebook']} | {params} |")
-    lines += batch_markdown(Path(results_path).parent)
+    lines += batch_markdown(Path(results_path).parent, results["jobs"])
     batch = results.get("provenance") or {}
     check = check_provenance(results)
     lines += ["", "## Provenance", "",

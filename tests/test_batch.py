@@ -229,6 +229,7 @@ def test_killed_workers_fail_their_job_and_the_batch_goes_on(tmp_path: Path, nb_
     # The invocation's own record, for the report: its wall time covers its jobs, and where it ran.
     assert batch["wall_seconds"] >= max(j["seconds"] for j in batch["jobs"]) and batch["workers"] == 1
     assert batch["machine"] and batch["git_sha"] and batch["started"]
+    assert batch["interrupted"] is False and batch["jobs_planned"] == ["dies", "flaky"]
     assert not [p.name for p in (out / "notebooks").iterdir() if p.name.startswith(".")]
 
 

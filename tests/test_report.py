@@ -227,6 +227,15 @@ def test_readme_states_the_batch_wall_time_and_where_the_time_went(tmp_path: Pat
     assert "`batch.1.json`" in readme and "1 skipped" in readme and "| 02 | `batch.1.json` | 10.0 |" in readme
     assert "| 10 | `batch.json` | 1.0 |" in readme  # the latest invocation that executed a job gives its minutes
     assert readme.count("one uninterrupted batch") == 1  # only the first invocation ran every job of its own
+    # An interrupted invocation, or one that ran only some of the results' jobs, is no uninterrupted batch.
+    first = json.loads((tmp_path / "batch.1.json").read_text())
+    (tmp_path / "batch.1.json").write_text(json.dumps({**first, "interrupted": True}))
+    assert main(["report", "--out", str(tmp_path)]) == 0
+    readme = (tmp_path / "README.md").read_text()
+    assert "one uninterrupted batch" not in readme and "(interrupted)" in readme
+    (tmp_path / "batch.1.json").write_text(json.dumps({**first, "jobs": first["jobs"][1:]}))  # not job 02
+    assert main(["report", "--out", str(tmp_path)]) == 0
+    assert "one uninterrupted batch" not in (tmp_path / "README.md").read_text()
 
 
 def test_clean_spread_table_gives_mean_ci_and_cv_per_sequence() -> None:
