@@ -146,6 +146,27 @@ def _compare(notebook: str, job: str, sequence: str, label: str, a: pd.DataFrame
         yield Finding(notebook, job, sequence, label, metric, att, ctl, verdict(att.mean, ctl), frac, control_name)
 
 
+def calibration_lines(found: list[Finding]) -> list[str]:
+    """How to weigh the verdicts, from the verdicts themselves: a deterministic attack is one run, set against
+    the CI of the control's *mean*, which narrows with every seed; an attack without effect then lands outside it
+    by run-to-run scatter, as often below as above. So the split between "larger" and "smaller than noise", and
+    what the random-weights surrogate (a control that carries no ImageNet attack) collects, say how much of the
+    verdicts is scatter."""
+    noise = [f for f in found if f.control_name == CONTROL and f.verdict != UNDECIDED]
+    if not noise:
+        return []
+    larger, smaller = sum(f.verdict == BEYOND for f in noise), sum(f.verdict == BELOW for f in noise)
+    rnd = [f for f in noise if "(random weights)" in f.condition]
+    out = [f"**Calibration.** Against noise: {larger} × larger and {smaller} × smaller than noise of {len(noise)}."]
+    if rnd:
+        out.append(f"The random-weights surrogate, which carries no ImageNet attack, is called larger than noise "
+                   f"{sum(f.verdict == BEYOND for f in rnd)} × of {len(rnd)}.")
+    out.append("A single attacked run is set against the CI of the control's mean, not against the control's "
+               "run-to-run spread, so an attack without effect falls outside it about as often below as above: "
+               "where the two counts are close, read the verdicts as scatter, not as an effect of the attack.")
+    return [" ".join(out), ""]
+
+
 def findings_markdown(results: dict) -> list[str]:
     """The Findings section: the rule, then one bullet per finding and a count of the verdicts."""
     found = list(findings(results))
@@ -159,5 +180,6 @@ def findings_markdown(results: dict) -> list[str]:
     counts = pd.Series([f.verdict for f in found]).value_counts()
     lines.append("Verdicts: " + ", ".join(f"{n} × {v}" for v, n in counts.items()) + f" (of {len(found)}).")
     lines.append("")
+    lines += calibration_lines(found)
     lines += [f"- {f.sentence}" for f in found]
     return lines + [""]

@@ -268,3 +268,20 @@ def test_an_adaptive_schedule_is_also_set_against_its_schedule_control() -> None
     assert [f.control_name for f in found] == ["noise", "random frames"]  # the random-frames runs are no attack
     assert all(f.verdict == findings.BEYOND for f in found) and found[1].control.n == 5
     assert "against random frames" in found[1].sentence and "larger than random frames" in found[1].sentence
+
+
+def test_findings_state_their_calibration_larger_against_smaller_and_the_random_weights_control() -> None:
+    from advslam import findings
+
+    def row(run, method, sur, ate, seed=0, eps=0.1):
+        return {"sequence": "s", "run": run, "method": method, "eps": eps, "seed": seed, "surrogate": sur,
+                "ate_mean_origin_m": ate, "untracked_pct": 0.0, "attacked_frac": 1.0}
+    rows = [row("b", "none", "-", 0.01, eps=0.0), row("f", "fgsm", "tflite:m", 0.05),
+            row("r", "fgsm", "random:m", 0.05)]
+    rows += [row(f"n{s}", "noise", "-", 0.02 + s / 1000, s) for s in range(5)]
+    rows += [row("f2", "fgsm", "tflite:m", 0.001, eps=0.2)] + [row(f"m{s}", "noise", "-", 0.02 + s / 1000, s, 0.2)
+                                                               for s in range(5)]
+    results = {"jobs": {"02": {"notebook": "02_all_frames", "parameters": {}, "scraps": {"all_frames": rows}}}}
+    text = "\n".join(findings.findings_markdown(results))
+    assert "2 × larger and 1 × smaller than noise of 3" in text
+    assert "larger than noise 1 × of 1" in text
