@@ -127,11 +127,27 @@ def headline_lines(results: dict, ref: dict) -> list[str]:
     for s in sorted({s for s, k in time_ate if k == e}):
         other = "" if s == ex["sequence"] else f" (not {ex['sequence']})"
         versus = f"{all_ate[(s, e)]:.4g} m All-frames" if (s, e) in all_ate else f"All-frames {NOT_RUN}"
+        n_time, n_all = _job_frames(results, "time", s), _job_frames(results, "all", s)
+        if (s, e) in all_ate and n_time != n_all:  # ATE grows with the length of the run: say so, do not compare
+            versus = (f"All-frames {NOT_RUN} on the same {_frames_text(n_time)} (on {_frames_text(n_all)}: "
+                      f"{all_ate[(s, e)]:.4g} m)")
         parts.append(f"{s}{other}: ATE {time_ate[(s, e)]:.4g} m with {frac.get((s, e), float('nan')):.0f} % "
                      f"attacked against {versus}")
     here = "; ".join(parts) or NOT_RUN
     lines.append(f"- Time-Adaptive example, {ex['sequence']}, ε = {ex['eps']:g}: paper {paper}; here {here}.")
     return lines
+
+
+def _job_frames(results: dict, schedule: str, sequence: str) -> set:
+    """The ``frames`` parameter of the jobs whose ``schedule`` scrap has runs of ``sequence``."""
+    scrap = SCHEDULE_SCRAPS[schedule]
+    return {e["parameters"].get("frames") for e in results["jobs"].values()
+            if isinstance(e["scraps"].get(scrap), list)
+            and any(isinstance(r, dict) and r.get("sequence") == sequence for r in e["scraps"][scrap])}
+
+
+def _frames_text(frames: set) -> str:
+    return " / ".join("all frames" if f is None else f"first {f} frames" for f in sorted(frames, key=str))
 
 
 def paper_intro(ref: dict) -> list[str]:

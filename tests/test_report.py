@@ -285,3 +285,19 @@ def test_findings_state_their_calibration_larger_against_smaller_and_the_random_
     text = "\n".join(findings.findings_markdown(results))
     assert "2 × larger and 1 × smaller than noise of 3" in text
     assert "larger than noise 1 × of 1" in text
+
+
+def test_time_adaptive_example_compares_all_frames_only_on_the_same_frames() -> None:
+    from advslam.paper import headline_lines, load_reference
+
+    def job(nb, scrap, schedule, frames, ate):
+        rows = [{"sequence": "fr1_xyz", "run": "a", "method": "fgsm", "eps": 0.1, "seed": 0, "surrogate": "tflite:m",
+                 "schedule": schedule, "ate_mean_origin_m": ate, "untracked_pct": 0.0, "attacked_frac": 0.5}]
+        return {"notebook": nb, "parameters": {"sequence": "fr1_xyz", "frames": frames}, "scraps": {scrap: rows}}
+    ref = load_reference()
+    same = {"jobs": {"02": job("02_all_frames", "all_frames", "all", 60, 0.02),
+                     "04": job("04_time_adaptive", "time_adaptive", "time", 60, 0.01)}}
+    assert "against 0.02 m All-frames" in "\n".join(headline_lines(same, ref))
+    other = {"jobs": {**same["jobs"], "02": job("02_all_frames", "all_frames", "all", 150, 0.03)}}
+    line = "\n".join(headline_lines(other, ref))
+    assert "not run on the same first 60 frames (on first 150 frames: 0.03 m)" in line
