@@ -485,11 +485,16 @@ def download_sequences(names: Iterable[str], data_dir: str | Path) -> list[Path]
     return [download_tum(name, data_dir) for name in names]
 
 
+def _archived_records(out: Path) -> dict[int, Path]:
+    """N -> ``batch.N.json``: the records of earlier invocations into ``out``."""
+    found = {p.stem.split(".", 1)[1]: p for p in out.glob("batch.*.json")}
+    return {int(n): p for n, p in found.items() if n.isdigit()}
+
+
 def batch_records(out: str | Path) -> list[Path]:
     """The invocation records in ``out``, oldest first: ``batch.1.json``, ``batch.2.json``, ..., ``batch.json``."""
     out = Path(out)
-    older = sorted((p for p in out.glob("batch.*.json") if p.stem.split(".")[1].isdigit()),
-                   key=lambda p: int(p.stem.split(".")[1]))
+    older = [p for _, p in sorted(_archived_records(out).items())]
     return older + ([out / "batch.json"] if (out / "batch.json").is_file() else [])
 
 
@@ -498,8 +503,7 @@ def archive_batch_record(out: Path) -> Path | None:
     current = out / "batch.json"
     if not current.is_file():
         return None
-    n = 1 + max([int(p.stem.split(".")[1]) for p in batch_records(out)[:-1]], default=0)
-    target = out / f"batch.{n}.json"
+    target = out / f"batch.{1 + max(_archived_records(out), default=0)}.json"
     os.replace(current, target)
     return target
 

@@ -227,6 +227,7 @@ def break_point_table(seq_dir: str | Path, runs_dir: str | Path, *, frames: int 
     ``record`` (a list) gets each run's out_dir, code version and commit, for a notebook's provenance scrap."""
     from advslam.experiment import run_experiment
     from advslam.slam.pipeline import SlamConfig
+    from advslam.study import run_provenance
 
     bad = [a for a in attacks if a not in ATTACKS]
     if bad or not attacks:
@@ -249,8 +250,7 @@ def break_point_table(seq_dir: str | Path, runs_dir: str | Path, *, frames: int 
                 s = frame_stats(r.out_dir / "frames.csv")
                 if record is not None:
                     record.append({"run": f"{profile} {fe} {name} seed{seed} eps{eps:g}", "out_dir": str(r.out_dir),
-                                   "code_version": r.run.get("params", {}).get("code_version"),
-                                   "git_sha": r.run.get("provenance", {}).get("git_sha")})
+                                   **run_provenance(r)})
                 if log is not None:
                     log(f"{profile:8s} {fe:6s} {name:8s} seed {seed} eps {eps:<8.5g} median {s.median_inliers:6.1f}"
                         f"  p5 {s.p5_inliers:6.1f}  LOST {100 * s.lost_fraction:5.1f} %")
@@ -276,32 +276,32 @@ def break_point_table(seq_dir: str | Path, runs_dir: str | Path, *, frames: int 
     return table
 
 
-def table_rows(table: dict) -> list[dict]:
-    """The nested table flattened to one row per (profile, front end, attack), for a notebook's DataFrame."""
-    rows = []
+def _cells(table: dict):
+    """(key columns, cell) for every (profile, front end, attack) of :func:`break_point_table`'s table."""
     for profile, by_fe in table.items():
         for fe, cells in by_fe.items():
             for attack, c in cells.items():
-                margin = c.get("margin") or {}
-                rows.append({"profile": profile, "features": fe, "attack": attack, "eps_star": c["eps_star"],
-                             "eps_star_noise": c["eps_star_noise"], "advantage": c["advantage"],
-                             "advantage_at_least": c.get("advantage_at_least"),
-                             "ci95_low": (c["ci95"] or [None, None])[0], "ci95_high": (c["ci95"] or [None, None])[1],
-                             "seeds": len(c["seeds"]),
-                             "seeds_broken": sum(e is not None for e in c["eps_star_per_seed"]),
-                             "margin_median_inliers": margin.get("median_inliers"),
-                             "margin_p5_above_gate": margin.get("p5_inliers_above_gate")})
+                yield {"profile": profile, "features": fe, "attack": attack}, c
+
+
+def table_rows(table: dict) -> list[dict]:
+    """The nested table flattened to one row per (profile, front end, attack), for a notebook's DataFrame."""
+    rows = []
+    for key, c in _cells(table):
+        margin = c.get("margin") or {}
+        low, high = c["ci95"] or (None, None)
+        rows.append({**key, "eps_star": c["eps_star"], "eps_star_noise": c["eps_star_noise"],
+                     "advantage": c["advantage"], "advantage_at_least": c.get("advantage_at_least"),
+                     "ci95_low": low, "ci95_high": high, "seeds": len(c["seeds"]),
+                     "seeds_broken": sum(e is not None for e in c["eps_star_per_seed"]),
+                     "margin_median_inliers": margin.get("median_inliers"),
+                     "margin_p5_above_gate": margin.get("p5_inliers_above_gate")})
     return rows
 
 
 def curve_rows(table: dict) -> list[dict]:
     """Every cell's pooled inlier margin curve as rows (profile, front end, attack, eps, median, p5, LOST %)."""
-    rows = []
-    for profile, by_fe in table.items():
-        for fe, cells in by_fe.items():
-            for attack, c in cells.items():
-                rows += [{"profile": profile, "features": fe, "attack": attack, **p} for p in c["curve"]]
-    return rows
+    return [{**key, **p} for key, c in _cells(table) for p in c["curve"]]
 
 
 def sentences(rows: Sequence[dict], seq_name: str) -> list[str]:

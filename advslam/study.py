@@ -153,12 +153,20 @@ def run_dir(runs_dir: str | Path, seq_dir: str | Path, attack: AttackConfig, fea
     return Path(runs_dir) / Path(seq_dir).name / f"{features}-n{frames or 'all'}" / f"{attack.label}-{tag}"
 
 
+def run_provenance(res) -> dict:
+    """Which code made a finished run (an :class:`advslam.experiment.RunResult`, perhaps from the cache): its
+    code version and commit, as its ``run.json`` records them; what `advslam report --check` compares."""
+    return {"code_version": res.run.get("params", {}).get("code_version"),
+            "git_sha": res.run.get("provenance", {}).get("git_sha")}
+
+
 def run_grid(seq_dir: str | Path, attacks: Mapping[str, AttackConfig], runs_dir: str | Path, *,
              features: str = "xfeat", max_frames: int | None = None, slam_overrides: dict | None = None,
              progress: bool = False) -> pd.DataFrame:
     """Run (or reuse) every named :class:`AttackConfig` on one sequence; one row per run with its
     parameters, SLAM metrics and attack summary."""
     from advslam.experiment import run_experiment
+    from advslam.slam.pipeline import SlamConfig
 
     rows = []
     for name, attack in attacks.items():
@@ -171,12 +179,10 @@ def run_grid(seq_dir: str | Path, attacks: Mapping[str, AttackConfig], runs_dir:
                "eps": 0.0 if a.method == "none" else a.eps, "seed": a.seed, "schedule": a.schedule,
                "rate": a.rate, "targeted": a.targeted, "modality": a.modality, "depth_sigma": a.depth_sigma,
                "surrogate": surrogate_name(a.surrogate), "features": features,
-               "slam_seed": (slam_overrides or {}).get("seed", 0)}
+               "slam_seed": (slam_overrides or {}).get("seed", SlamConfig().seed)}
         row.update({k: res.metrics.get(k) for k in METRICS})
         row.update({k: res.run.get("summary", {}).get(k) for k in SUMMARY})
-        # Which code made this run (it may come from the cache): `advslam report --check` compares them.
-        row["code_version"] = res.run.get("params", {}).get("code_version")
-        row["git_sha"] = res.run.get("provenance", {}).get("git_sha")
+        row.update(run_provenance(res))
         row["out_dir"] = str(res.out_dir)
         rows.append(row)
     return pd.DataFrame(rows)

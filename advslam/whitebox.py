@@ -135,7 +135,7 @@ def compare(seq_dir: str | Path, *, eps: float = 0.03, steps: int = 10, frames: 
     (attack, seed) with what each run says about the tracker's margin (see the module docstring)."""
     from advslam.breakpoints import frame_stats
     from advslam.experiment import run_experiment
-    from advslam.study import sequence_name, surrogate_name
+    from advslam.study import run_provenance, sequence_name, surrogate_name
 
     rungs = select_ladder(ladder)
     seeds = list(seeds)
@@ -160,8 +160,7 @@ def compare(seq_dir: str | Path, *, eps: float = 0.03, steps: int = 10, frames: 
                 "run": name, "sequence": sequence_name(str(seq_dir)), "features": front_end, "profile": profile,
                 **{k: res.metrics.get(k) for k in ("ate_mean_origin_m", "ate_rmse_se3_m", "untracked_pct")},
                 "attacked_frac": summary.get("attacked_frac"), "gradients": summary.get("gradients"),
-                "cached": res.cached, "code_version": res.run.get("params", {}).get("code_version"),
-                "git_sha": res.run.get("provenance", {}).get("git_sha"), "out_dir": str(res.out_dir)})
+                "cached": res.cached, **run_provenance(res), "out_dir": str(res.out_dir)})
     df = pd.DataFrame(rows)
     clean_ate = df[df["kind"] == "clean"].set_index("seed")["ate_mean_origin_m"]
     df["ate_increase_m"] = df["ate_mean_origin_m"] - df["seed"].map(clean_ate)

@@ -20,17 +20,15 @@ import argparse
 import json
 import logging
 import tempfile
-from pathlib import Path
 
 from advslam import whitebox
-from advslam.errors import ConfigError
-from advslam.paths import shared_dir
-from advslam.study import XYZ_HEAD, records
+from advslam.study import records, resolve_sequence
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("seq", nargs="?", default=None, help="TUM sequence directory (default: the shared fr1_xyz head)")
+    ap.add_argument("seq", nargs="?", default="fr1_xyz_head150",
+                    help="TUM sequence directory or name (default: the shared fr1_xyz head)")
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--start", type=int, default=0, help="first frame (e.g. 100: frames the loss was not tuned on)")
     ap.add_argument("--eps", type=float, default=0.03)
@@ -43,13 +41,7 @@ def main() -> None:
     ap.add_argument("--out", default=None, help="keep the runs here (default: a temporary directory)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
-    if args.seq is None:
-        root = shared_dir()
-        if root is None or not (root / XYZ_HEAD).is_dir():
-            raise ConfigError(f"no sequence given and {XYZ_HEAD} not found under ADVSLAM_SHARED; pass SEQ_DIR")
-        seq = root / XYZ_HEAD
-    else:
-        seq = Path(args.seq)
+    seq = resolve_sequence(args.seq)
     ladder = None if args.ladder == ["all"] else args.ladder
 
     with tempfile.TemporaryDirectory() as tmp:
