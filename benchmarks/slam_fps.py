@@ -59,10 +59,13 @@ def main(argv: list[str] | None = None) -> int:
         warm = Slam(seq.camera, config)
         for f in frames[:3]:
             warm.process(f)
-        if config.use_ba and config.ba_background:
-            from advslam.slam.ba import _worker
+        from advslam.slam.ba import worker
 
-            _worker()  # start the BA worker process before timing, as the model is loaded before timing
+        # Start the worker processes before timing, as the model is loaded before timing.
+        if config.use_ba and config.ba_background:
+            worker("ba")
+        if config.use_loop_closure and config.loop_background:
+            worker("loop")
         slam = Slam(seq.camera, config)
         slam.extractor = warm.extractor  # the warmed-up model
         recs = [slam.process(f) for f in frames]

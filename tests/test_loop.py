@@ -368,3 +368,18 @@ def test_the_full_profile_closes_loops_on_real_frames_and_they_lower_the_error(s
     assert runs[True].metrics["n_loop_corrections"] >= 1 and runs[False].metrics["n_loop_corrections"] == 0
     assert runs[True].metrics["ate_rmse_se3_m"] < runs[False].metrics["ate_rmse_se3_m"]
     assert runs[True].metrics["untracked_pct"] == 0.0
+
+    # The default solves the pose graph in the loop worker beside tracking; its correction lands at the
+    # keyframe after the one that closed the loop. In line, it lands at that keyframe itself.
+    # (The runs part there: the map differs for one keyframe interval, so later loops need not agree.)
+    inline = run_slam(seq, seq.camera, SlamConfig(features="xfeat", loop_background=False), progress=False)
+    assert inline.metrics["n_loop_corrections"] >= 1
+    assert inline.metrics["ate_rmse_se3_m"] < runs[False].metrics["ate_rmse_se3_m"]
+
+    def first_landing(res):
+        return next(r.index for r in res.records if "loop correction" in r.reason)
+
+    late, early = first_landing(runs[True]), first_landing(inline)
+    assert [k for k in runs[True].keyframe_indices if early < k <= late] == [late]  # the next keyframe
+    rerun = run_slam(seq, seq.camera, SlamConfig(features="xfeat"), progress=False)
+    np.testing.assert_array_equal(rerun.poses, runs[True].poses)  # bit-identical, the loop worker included

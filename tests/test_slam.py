@@ -113,14 +113,14 @@ def test_background_ba_solves_as_in_line(head):
     problem = ba.build_problem(slam.map, head.camera)
     assert problem is not None and len(problem.kf_ids) >= 3 and len(problem.obs_lm) > 100
     local = ba.solve(problem)
-    worker = ba._worker()
-    worker.send(problem)
+    worker = ba.worker("ba")
+    worker.send(ba.solve, problem)
     remote = worker.receive()
     np.testing.assert_array_equal(remote.poses, local.poses)
     np.testing.assert_array_equal(remote.points, local.points)
     assert remote.error_after < remote.error_before
     np.testing.assert_allclose(remote.poses[0], problem.poses[0], atol=1e-6)  # the gauge keyframe stays put
-    worker.send("not a problem")
+    worker.send(ba.solve, "not a problem")
     with pytest.raises(AttributeError):
         worker.receive()
     stats = ba.apply(slam.map, head.camera, problem, local)

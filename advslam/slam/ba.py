@@ -206,25 +206,27 @@ def apply(smap, camera, p: BAProblem, s: BASolution, outlier_px: float = 4.0) ->
 
 
 class _Worker:
-    """A ``python -m advslam.slam.ba`` child that solves pickled problems read from its stdin.
+    """A ``python -m advslam.slam.ba`` child that runs pickled ``(function, problem)`` pairs read from its stdin
+    (the windowed BA's :func:`solve`, the loop closer's pose graph) and writes back each result in order.
 
     A plain subprocess rather than multiprocessing: spawn and forkserver re-import the parent's main module,
     which breaks every user script without an ``if __name__ == "__main__"`` guard, and fork would copy the
     parent's torch/OpenMP thread pools half-alive.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, role: str) -> None:
+        self.role = role
         self.proc = subprocess.Popen([sys.executable, "-m", "advslam.slam.ba"], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE)
 
-    def send(self, obj) -> None:
-        _write(self.proc.stdin, obj)
+    def send(self, fn, problem) -> None:
+        _write(self.proc.stdin, (fn, problem))
 
     def receive(self):
         out = _read(self.proc.stdout)
         if out is None:
-            raise SlamError(f"the bundle-adjustment worker (pid {self.proc.pid}) exited with code "
-                            f"{self.proc.wait()}; run with SlamConfig(ba_background=False) to see the error inline")
+            raise SlamError(f"the {self.role} worker (pid {self.proc.pid}) exited with code {self.proc.wait()}; "
+                            f"run with SlamConfig({self.role}_background=False) to see the error inline")
         if isinstance(out, BaseException):
             raise out
         return out
@@ -246,15 +248,17 @@ def _read(stream):
     return pickle.loads(stream.read(struct.unpack("<Q", head)[0]))
 
 
-_WORKER: _Worker | None = None
+_WORKERS: dict[str, _Worker] = {}
 
 
-def _worker() -> _Worker:
-    """One worker for the whole Python session (starting one costs about a second)."""
-    global _WORKER
-    if _WORKER is None or not _WORKER.alive():
-        _WORKER = _Worker()
-    return _WORKER
+def worker(role: str = "ba") -> _Worker:
+    """One worker per role for the whole Python session (starting one costs about a second). Roles do not
+    share one: each reads its results in the order it sent problems (ORB-SLAM2's LocalMapping and LoopClosing
+    are separate threads for the same reason)."""
+    w = _WORKERS.get(role)
+    if w is None or not w.alive():
+        w = _WORKERS[role] = _Worker(role)
+    return w
 
 
 class BackgroundBA:
@@ -276,30 +280,31 @@ class BackgroundBA:
     def submit(self, problem: BAProblem) -> None:
         if self._pending is not None:
             raise SlamError("collect() the running bundle adjustment before submitting another")
-        _worker().send(problem)
+        worker("ba").send(solve, problem)
         self._pending = problem
 
     def collect(self) -> BAStats | None:
         if self._pending is None:
             return None
         problem, self._pending = self._pending, None
-        return apply(self.map, self.camera, problem, _worker().receive())
+        return apply(self.map, self.camera, problem, worker("ba").receive())
 
 
 def _serve() -> None:
-    """The worker's loop: problem in, solution (or the exception) out, until stdin closes."""
+    """The worker's loop: (function, problem) in, its result (or the exception) out, until stdin closes."""
     # Ctrl-C (or a Jupyter kernel's interrupt/shutdown) reaches the whole process group; the tracker handles
     # it, and this worker ends when the tracker's end of the pipe closes.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
-    # Below the tracker in priority: a BA result is needed only at the next keyframe, a frame's is needed now.
+    # Below the tracker in priority: a result is needed only at the next keyframe, a frame's is needed now.
     os.nice(5)
     # One core: GTSAM's TBB pool would otherwise spread over all of them and stall the tracker's OpenMP teams.
     os.sched_setaffinity(0, {max(os.sched_getaffinity(0))})
     sys.stdout = sys.stderr  # nothing but results may reach the pipe
-    while (problem := _read(stdin)) is not None:
+    while (job := _read(stdin)) is not None:
         try:
-            out = solve(problem)
+            fn, problem = job
+            out = fn(problem)
         except Exception as e:  # handed back to the tracker, which raises it
             out = e
         _write(stdout, out)

@@ -15,7 +15,9 @@ observations) and, when that returns a :class:`LoopCandidate`, :meth:`LoopCloser
 To solve beside tracking, split ``close`` into ``plan = closer.plan_close(smap, cand)`` (copies the graph
 out; ``plan.problem`` is picklable), :func:`advslam.slam.posegraph.solve_pose_graph` (anywhere) and
 ``closer.finish_close(smap, plan, solution)`` (at a fixed frame; it applies the graph's motion to the
-keyframes' poses as they are then, and moves keyframes inserted meanwhile with the query).
+keyframes' poses as they are then, and moves keyframes inserted meanwhile with the query). The tracker's
+hook, :meth:`LoopCloser.on_keyframe`, does this with ``background=True``: the pose graph is solved in a worker
+process while tracking goes on and its correction lands at the next keyframe.
 
 It depends only on ``Map.keyframes`` / ``Map.landmarks`` (``position``, ``observations``), ``Map.observe`` /
 ``remove_observation`` / ``version``, and the keyframes' ``id``, ``frame_index``, ``T_wc``,
@@ -212,7 +214,7 @@ class LoopCloser:
                  max_hamming: int = 64, essential_min_covisible: int = 100, max_drift_ratio: float | None = 0.3,
                  max_drift_m: float = 0.1, max_drift_deg: float = 5.0, max_loop_residual_m: float = 0.05,
                  max_loop_residual_deg: float = 3.0, seed: int = 0, pose_graph: dict | None = None,
-                 global_ba: bool = False):
+                 global_ba: bool = False, background: bool = False):
         self.features, self.camera = features, camera
         self.vocab = vocabulary if isinstance(vocabulary, Vocabulary) else load_vocabulary(features, vocabulary)
         self.min_inliers, self.min_matches = int(min_inliers), int(min_matches)
@@ -235,6 +237,8 @@ class LoopCloser:
         self.stats = LoopStats()
         self.log: list[dict] = []
         self.global_ba = bool(global_ba)
+        self.background = bool(background)
+        self._pending: ClosePlan | None = None  # a loop whose pose graph the worker is solving
 
     # ------------------------------------------------------------------ database
     def _insert(self, kf_id: int, bow: BowVector) -> None:
@@ -276,24 +280,54 @@ class LoopCloser:
 
     # ------------------------------------------------------------------ the tracker's hook (loophook)
     def on_keyframe(self, smap, kf) -> HookCorrection | None:
-        """The tracker inserted ``kf``: detect, verify and close a loop in line (deterministic: the correction
-        lands at this keyframe whatever the machine's speed)."""
+        """The tracker inserted ``kf``: land the loop solved since the previous keyframe, else detect and
+        verify a loop and close it (in line, or with ``background`` by starting its pose-graph solve in a
+        worker process). Either way a correction lands at a fixed keyframe whatever the machine's speed."""
+        corr = self._collect(smap)
+        if corr is not None:
+            # The map is about to move under the loop's correction: no detection against the map before it
+            # (``min_gap`` would refuse one so soon after a loop anyway); the keyframe still enters the
+            # database.
+            self._check(kf)
+            self._insert(int(kf.id), self.vocab.bow(kf.features.descriptors))
+            return corr.to_hook()
         cand = self.add(kf, smap)
         if cand is None:
             return None
-        corr = self.close(smap, cand)
-        return corr.to_hook() if corr is not None else None
+        if not self.background:
+            corr = self.close(smap, cand)
+            return corr.to_hook() if corr is not None else None
+        from advslam.slam.ba import worker
 
-    def finish(self, smap) -> None:
-        """The run ends: with ``global_ba``, after an accepted loop, a bundle adjustment over the whole map
-        (ORB-SLAM2 runs one after each loop closure); it writes into the map itself, so there is no correction
-        to return. Off by default: measured on the two shared heads (the only runs with accepted loops), it
-        made every run worse than the pose graph alone (fr1_rpy head200: orb/orbslam2 0.0315 -> 0.0600 m ATE,
-        xfeat/full 0.0294 -> 0.0314 m, false-tracked 0 -> 1 %); why is open (see the closing notes)."""
-        if self.global_ba and self.stats.accepted:
-            from advslam.slam.posegraph import global_bundle_adjustment
+        plan = self.plan_close(smap, cand)
+        worker("loop").send(solve_pose_graph, plan.problem)
+        self._pending = plan
+        return None
 
-            global_bundle_adjustment(smap, self.camera)
+    def _collect(self, smap) -> LoopCorrection | None:
+        """Wait for the pose graph in flight, if any, and its correction against the map as it is now."""
+        if self._pending is None:
+            return None
+        from advslam.slam.ba import worker
+
+        plan, self._pending = self._pending, None
+        return self.finish_close(smap, plan, worker("loop").receive())
+
+    def finish(self, smap) -> HookCorrection | None:
+        """The run ends: the loop still in flight lands. With ``global_ba``, after an accepted loop, a bundle
+        adjustment over the whole map follows (ORB-SLAM2 runs one after each loop closure); it writes into
+        the map itself, so the landing loop is applied here first and not returned. Off by default: measured
+        on the two shared heads (the only runs with accepted loops), it made every run worse than the pose
+        graph alone (fr1_rpy head200: orb/orbslam2 0.0315 -> 0.0600 m ATE, xfeat/full 0.0294 -> 0.0314 m,
+        false-tracked 0 -> 1 %); why is open (see the closing notes)."""
+        corr = self._collect(smap)
+        if not (self.global_ba and self.stats.accepted):
+            return corr.to_hook() if corr is not None else None
+        from advslam.slam.posegraph import global_bundle_adjustment
+
+        if corr is not None:
+            apply_correction(smap, corr)
+        global_bundle_adjustment(smap, self.camera)
         return None
 
     def _check(self, kf) -> None:

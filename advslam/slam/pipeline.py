@@ -107,6 +107,10 @@ class SlamConfig:
     #: None: long enough for a BA (~70 ms on 2 cores) to finish beside tracking: 4 frames of the fast
     #: classical front end (~40 ms each), 1 of a CNN front end (>= 100 ms). Shorter lags track better.
     ba_lag_frames: int | None = None
+    #: solve a loop's pose graph in a worker process beside tracking (ORB-SLAM2's LoopClosing thread); the
+    #: correction lands at the next keyframe (or at the end), so a run does not depend on the worker's speed.
+    #: False: the pose graph is solved in line, at the keyframe that closed the loop.
+    loop_background: bool = True
     # relocalization
     reloc_min_inliers: int = 30  #: PnP-RANSAC inliers of a candidate keyframe before its guided search
     reloc_max_keyframes: int | None = None  #: None: the whole keyframe database
@@ -227,7 +231,7 @@ class Slam:
         if c.use_loop_closure and loop is None:
             from advslam.slam.loop import LoopCloser as BowLoopCloser
 
-            loop = BowLoopCloser(c.features, camera, seed=c.seed)
+            loop = BowLoopCloser(c.features, camera, seed=c.seed, background=c.loop_background)
         self.loop = loop if c.use_loop_closure else None
         self.n_loop_corrections = 0
         self._loop_finished = False
