@@ -4,10 +4,15 @@ Every run table the notebooks glue (:data:`RUN_SCRAPS`) is grouped by sequence a
 channel, front end...). In each group every attack (method x surrogate) is set against the random-sign noise
 control of the same group: the control's mean with its bootstrap CI over seeds (:func:`advslam.stats.bootstrap_mean`).
 
-Verdict rule (:func:`verdict`): the attack has an effect *beyond noise* when its mean lies outside the
-control's CI (above: ``larger than noise``; below: ``smaller than noise``), else ``no effect beyond noise``.
-A control of one seed has no CI, so it gives no verdict. The sentence templates live here; every number in them
-comes from a scrap, never from this file.
+Verdict rule (:func:`verdict`): does the attack's run differ from the control's runs by more than the
+control's own run-to-run spread? An attack of one run (a deterministic attack) has an effect *beyond noise*
+when it lies outside the control's 95 % prediction interval for one run (:func:`advslam.stats.prediction_interval`);
+an attack over several seeds when the 95 % bootstrap CI of the difference of the two means excludes 0
+(:func:`advslam.stats.mean_difference`). Above: ``larger than noise``; below: ``smaller than noise``; else
+``no effect beyond noise``. A control of one seed has no spread, so it gives no verdict. (The CI of the
+control's *mean* is the wrong yardstick for one run: it narrows with every seed, and one run with no effect
+then lands outside it by scatter.) The sentence templates live here; every number in them comes from a scrap,
+never from this file.
 
 Schedule controls (:data:`SCHEDULE_CONTROLS`): an adaptive schedule is also set against the same attack on
 frames (or boxes) drawn at random in the same number (or area), over seeds, by the same rule: does choosing
@@ -21,7 +26,7 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from advslam.stats import Estimate, bootstrap_mean
+from advslam.stats import Estimate, bootstrap_mean, mean_difference, prediction_interval
 
 #: Run tables of the notebooks: scrap -> (schedule phrase, the columns that define one condition besides the
 #: sequence). ``{column}`` in the phrase is filled from the group.
@@ -43,18 +48,27 @@ CONTROL = "noise"
 SCHEDULE_CONTROLS = {"time": ("random", "random frames"), "spatial": ("spatial-random", "random boxes")}
 #: Verdicts (the rule is :func:`verdict`).
 BEYOND, BELOW, NONE, UNDECIDED = ("larger than noise", "smaller than noise", "no effect beyond noise",
-                                  "no verdict (control of one seed: no CI)")
+                                  "no verdict (control of one seed: no spread)")
 
 
-def verdict(attack_mean: float, control: Estimate) -> str:
-    """Beyond noise iff the attack's mean is outside the control's bootstrap CI (see the module docstring)."""
-    if control.n < 2:
-        return UNDECIDED
-    if attack_mean > control.high:
-        return BEYOND
-    if attack_mean < control.low:
-        return BELOW
-    return NONE
+def verdict(attack: list[float], control: list[float]) -> tuple[str, Estimate | None]:
+    """The verdict of ``attack``'s runs against ``control``'s and the interval it used (see the module
+    docstring): the control's prediction interval for one attacked run, else the CI of the difference of means;
+    None with a control of one seed."""
+    if len(control) < 2:
+        return UNDECIDED, None
+    if len(attack) < 2:
+        pi = prediction_interval(control)
+        value, low, high = attack[0], pi.low, pi.high
+        interval = pi
+    else:
+        interval = mean_difference(attack, control)
+        value, low, high = 0.0, -interval.high, -interval.low  # the difference's CI, read as "0 outside it"
+    if value > high:
+        return BEYOND, interval
+    if value < low:
+        return BELOW, interval
+    return NONE, interval
 
 
 @dataclass(frozen=True)
@@ -69,6 +83,9 @@ class Finding:
     verdict: str
     attacked_pct: float | None = None
     control_name: str = CONTROL
+    #: what the verdict read: the control's prediction interval for one run (one attacked run), else the CI of
+    #: mean(attack) - mean(control); None without a verdict
+    interval: Estimate | None = None
 
     @property
     def sentence(self) -> str:
@@ -76,7 +93,13 @@ class Finding:
         att = f"{self.attack.mean:.4g}" if self.attack.n < 2 else \
             f"{self.attack.mean:.4g} [{self.attack.low:.2g}, {self.attack.high:.2g}] ({self.attack.n} seeds)"
         ctl = f"{self.control.mean:.4g}{unit} (1 seed)" if self.control.n < 2 else \
-            f"{self.control.mean:.4g} [{self.control.low:.2g}, {self.control.high:.2g}]{unit} ({self.control.n} seeds)"
+            f"{self.control.mean:.4g} [{self.control.low:.2g}, {self.control.high:.2g}]{unit} ({self.control.n} seeds"
+        if self.control.n >= 2 and self.interval is not None:
+            i = self.interval
+            ctl += (f"; one run falls in [{i.low:.2g}, {i.high:.2g}]{unit})" if self.attack.n < 2 else
+                    f"; difference {i.mean:+.2g} [{i.low:+.2g}, {i.high:+.2g}]{unit})")
+        elif self.control.n >= 2:
+            ctl += ")"
         frames = f" with {self.attacked_pct:.0f} % of frames attacked" if self.attacked_pct is not None else ""
         verdict = self.verdict if self.control_name == CONTROL else self.verdict.replace(CONTROL, self.control_name)
         return (f"{self.condition}, {self.sequence}: {name} {att}{unit}{frames} against {self.control_name} {ctl}: "
@@ -143,15 +166,16 @@ def _compare(notebook: str, job: str, sequence: str, label: str, a: pd.DataFrame
         frac = (100 * float(a["attacked_frac"].mean())
                 if "attacked_frac" in a and a["attacked_frac"].notna().all()
                 and float(a["attacked_frac"].mean()) < 1 else None)
-        yield Finding(notebook, job, sequence, label, metric, att, ctl, verdict(att.mean, ctl), frac, control_name)
+        said, interval = verdict(av, cv)
+        yield Finding(notebook, job, sequence, label, metric, att, ctl, said, frac, control_name, interval)
 
 
 def calibration_lines(found: list[Finding]) -> list[str]:
-    """How to weigh the verdicts, from the verdicts themselves: a deterministic attack is one run, set against
-    the CI of the control's *mean*, which narrows with every seed; an attack without effect then lands outside it
-    by run-to-run scatter, as often below as above. So the split between "larger" and "smaller than noise", and
-    what the random-weights surrogate (a control that carries no ImageNet attack) collects, say how much of the
-    verdicts is scatter."""
+    """How to weigh the verdicts, from the verdicts themselves: with no effect, an attack lands outside the
+    control's 95 % interval by scatter about 1 time in 20, as often below as above; and the random-weights
+    surrogate (a control that carries no ImageNet attack) should collect no more "larger" than that. So the split
+    between "larger" and "smaller than noise", and the random-weights count, say how much of the verdicts is
+    scatter."""
     noise = [f for f in found if f.control_name == CONTROL and f.verdict != UNDECIDED]
     if not noise:
         return []
@@ -161,9 +185,9 @@ def calibration_lines(found: list[Finding]) -> list[str]:
     if rnd:
         out.append(f"The random-weights surrogate, which carries no ImageNet attack, is called larger than noise "
                    f"{sum(f.verdict == BEYOND for f in rnd)} × of {len(rnd)}.")
-    out.append("A single attacked run is set against the CI of the control's mean, not against the control's "
-               "run-to-run spread, so an attack without effect falls outside it about as often below as above: "
-               "where the two counts are close, read the verdicts as scatter, not as an effect of the attack.")
+    out.append("With no effect at all, about 1 verdict in 20 falls outside the 95 % interval by scatter, half of "
+               "them below: where \"smaller\" is about as common as \"larger\", or the random-weights surrogate "
+               "scores as often as the real one, read the verdicts as scatter, not as an effect of the attack.")
     return [" ".join(out), ""]
 
 
@@ -172,8 +196,10 @@ def findings_markdown(results: dict) -> list[str]:
     found = list(findings(results))
     lines = ["## Findings", "",
              "Each attack against the random-sign noise control of the same budget, schedule and sequence: "
-             "the control's mean and 95 % bootstrap CI over its seeds. An attack has an effect *beyond noise* "
-             "when its value lies outside that CI; with one control seed there is no CI and no verdict. "
+             "the control's mean and 95 % bootstrap CI over its seeds. An attack of one run has an effect "
+             "*beyond noise* when it lies outside the control's 95 % prediction interval for one run (the "
+             "control's run-to-run spread); an attack over several seeds when the 95 % CI of the difference of "
+             "the means excludes 0. With one control seed there is no spread and no verdict. "
              "Sentences and rule: `advslam/findings.py`; numbers: the scraps of the notebook named.", ""]
     if not found:
         return lines + ["_no attack with a noise control in these results_", ""]

@@ -77,6 +77,41 @@ def paired_difference(attack: Sequence[float], control: Sequence[float], **kw) -
     return bootstrap_mean(a - c, **kw)
 
 
+def prediction_interval(values: Sequence[float], *, confidence: float = CONFIDENCE) -> Estimate:
+    """The mean of ``values`` and the interval one *new* run falls in with ``confidence``: mean ± t(n-1) · s ·
+    sqrt(1 + 1/n), the textbook normal-model prediction interval. A single (deterministic) attacked run is set
+    against this, not against the CI of the control's mean, which narrows with every seed and so calls a run
+    with no effect "beyond" by its own scatter. Written here because scipy has no prediction interval."""
+    from scipy.stats import t
+
+    a = _values(values, "prediction_interval")
+    if a.size < 2:
+        return Estimate(float(a.mean()), math.nan, math.nan, int(a.size))
+    half = float(t.ppf(0.5 + confidence / 2, a.size - 1) * a.std(ddof=1) * math.sqrt(1 + 1 / a.size))
+    return Estimate(float(a.mean()), float(a.mean()) - half, float(a.mean()) + half, int(a.size))
+
+
+def mean_difference(attack: Sequence[float], control: Sequence[float], *, confidence: float = CONFIDENCE,
+                    seed: int = 0, resamples: int = RESAMPLES) -> Estimate:
+    """mean(attack) - mean(control) of two independent samples (different seeds, not paired), with a
+    two-sample bootstrap CI (each sample resampled on its own)."""
+    a, c = _values(attack, "mean_difference attack"), _values(control, "mean_difference control")
+    diff = float(a.mean() - c.mean())
+    if a.size < 2 or c.size < 2:
+        return Estimate(diff, math.nan, math.nan, int(min(a.size, c.size)))
+    if np.all(a == a[0]) and np.all(c == c[0]):
+        return Estimate(diff, diff, diff, int(min(a.size, c.size)))
+    from scipy.stats import bootstrap
+
+    def stat(x, y, axis=-1):
+        return np.mean(x, axis=axis) - np.mean(y, axis=axis)
+
+    res = bootstrap((a, c), stat, confidence_level=confidence, n_resamples=resamples, method="percentile",
+                    random_state=np.random.default_rng(seed))
+    return Estimate(diff, float(res.confidence_interval.low), float(res.confidence_interval.high),
+                    int(min(a.size, c.size)))
+
+
 @dataclass(frozen=True)
 class BreakPoint:
     """The smallest eps whose response reaches the threshold (``None``: none in [lo, hi]), with the values

@@ -210,15 +210,16 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
 
 def sentences(summary: pd.DataFrame, where: str) -> list[str]:
     """One sentence per white-box or transfer attack of :func:`summarize`'s table, against the luma-matched
-    control: beyond noise when the per-seed ratio's 95 % CI lies below 1 (no verdict on one seed); ``where``
+    control: beyond noise when the per-seed ratio's 95 % CI lies below 1, weaker than noise when it lies above
+    (no verdict on one seed); ``where``
     names the sequence, front end, profile and eps."""
     out = []
     for r in summary.itertuples():
         if r.kind not in ("white box", "transfer"):
             continue
         ci = "" if r.seeds < 2 else f" [{r.ratio_ci_low:.2f}, {r.ratio_ci_high:.2f}]"
-        beyond = ("no verdict (1 seed)" if r.seeds < 2 else
-                  "beyond noise" if r.ratio_ci_high < 1 else "no effect beyond noise")
+        beyond = ("no verdict (1 seed)" if r.seeds < 2 else "beyond noise" if r.ratio_ci_high < 1 else
+                  "weaker than noise (leaves more inliers)" if r.ratio_ci_low > 1 else "no effect beyond noise")
         goal = f"; goal ≤ {GOAL_RATIO:g} {'met' if r.goal_met else 'not met'}" if r.kind == "white box" else ""
         out.append(f"{r.attack} ({r.kind}), {where}: median inliers {r.ratio_mean:.2f}{ci} of the luma-matched "
                    f"control's, {r.lost_pct_mean:.1f} % LOST ({r.seeds} seeds): **{beyond}**{goal}")

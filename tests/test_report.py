@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from advslam.cli import main
@@ -145,30 +146,56 @@ def _grid(attack_ate: float, noise_ates: list[float]) -> dict:
                             "scraps": {"all_frames": rows}}}}
 
 
-def test_verdict_is_beyond_noise_only_outside_the_controls_ci() -> None:
+def test_one_attacked_run_is_beyond_noise_only_outside_the_controls_prediction_interval() -> None:
     from advslam import findings
-    from advslam.stats import bootstrap_mean
+    from advslam.stats import bootstrap_mean, prediction_interval
 
-    control = bootstrap_mean([0.010, 0.012, 0.011, 0.013])
-    assert findings.verdict(control.high * 1.01, control) == findings.BEYOND
-    assert findings.verdict(control.low * 0.99, control) == findings.BELOW
-    assert findings.verdict(control.mean, control) == findings.NONE
-    assert findings.verdict(control.high * 2, bootstrap_mean([0.01])) == findings.UNDECIDED
+    control = [0.010, 0.012, 0.011, 0.013]
+    pi, ci = prediction_interval(control), bootstrap_mean(control)
+    assert pi.low < ci.low < ci.high < pi.high  # one run scatters more than the mean of four
+    assert findings.verdict([pi.high * 1.01], control)[0] == findings.BEYOND
+    assert findings.verdict([pi.low * 0.99], control)[0] == findings.BELOW
+    # outside the CI of the control's mean but inside its run-to-run spread: scatter, not an effect
+    assert findings.verdict([(ci.high + pi.high) / 2], control)[0] == findings.NONE
+    assert findings.verdict([0.05], [0.01]) == (findings.UNDECIDED, None)
+
+
+def test_an_attack_over_seeds_is_beyond_noise_when_the_difference_of_means_excludes_zero() -> None:
+    from advslam import findings
+
+    control = [0.010, 0.012, 0.011, 0.013, 0.012]
+    said, diff = findings.verdict([0.020, 0.021, 0.022, 0.019, 0.020], control)
+    assert said == findings.BEYOND and diff.low > 0 and diff.mean == pytest.approx(0.0088)
+    assert findings.verdict([0.011, 0.013, 0.010, 0.012, 0.012], control)[0] == findings.NONE
+    assert findings.verdict([0.001, 0.002, 0.001, 0.002, 0.001], control)[0] == findings.BELOW
+
+
+def test_the_prediction_interval_covers_a_new_run_95_percent_of_the_time() -> None:
+    from advslam.stats import prediction_interval
+
+    rng = np.random.default_rng(0)
+    hits = 0
+    for _ in range(2000):
+        x = rng.normal(1.0, 0.2, 6)
+        pi = prediction_interval(x[:5])
+        hits += pi.low <= x[5] <= pi.high
+    assert 0.93 < hits / 2000 < 0.97
 
 
 def test_a_finding_states_the_scraps_numbers_the_controls_ci_and_the_notebook() -> None:
     from advslam import findings
-    from advslam.stats import bootstrap_mean
+    from advslam.stats import bootstrap_mean, prediction_interval
 
     noise = [0.010, 0.012, 0.011]
     found = list(findings.findings(_grid(0.05, noise)))
     assert len(found) == 1  # ATE only: every run tracked every frame
     f = found[0]
-    ci = bootstrap_mean(noise)
+    ci, pi = bootstrap_mean(noise), prediction_interval(noise)
     assert (f.control.mean, f.control.low, f.control.high, f.control.n) == (ci.mean, ci.low, ci.high, 3)
-    assert f.verdict == findings.BEYOND and f.notebook == "02_all_frames"
+    assert f.verdict == findings.BEYOND and f.notebook == "02_all_frames" and f.interval == pi
     assert f.sentence.startswith("FGSM ε = 0.1, All-frames, synthetic: ATE 0.05 m against noise ")
-    assert f"[{ci.low:.2g}, {ci.high:.2g}] m (3 seeds)" in f.sentence and "`02_all_frames`" in f.sentence
+    assert f"[{ci.low:.2g}, {ci.high:.2g}] m (3 seeds; one run falls in [{pi.low:.2g}, {pi.high:.2g}] m)" in f.sentence
+    assert "`02_all_frames`" in f.sentence
 
 
 def test_readme_has_findings_paper_vs_project_and_limitations(tmp_path: Path) -> None:
