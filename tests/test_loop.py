@@ -383,3 +383,48 @@ def test_the_full_profile_closes_loops_on_real_frames_and_they_lower_the_error(s
     assert [k for k in runs[True].keyframe_indices if early < k <= late] == [late]  # the next keyframe
     rerun = run_slam(seq, seq.camera, SlamConfig(features="xfeat"), progress=False)
     np.testing.assert_array_equal(rerun.poses, runs[True].poses)  # bit-identical, the loop worker included
+
+
+def _spin_sequence(deg_per_frame: float = 2.5, total_deg: float = 410.0):
+    """A synthetic sequence that returns to its start: the camera turns once round (and 50 deg on) while it
+    circles 15 cm about a point near a corner of the room, so the first frames are seen again only after a
+    full turn. The depth carries the Kinect's noise (sigma(z) = 1.425e-3 z^2 m), which gives the drift a loop
+    has to remove; the rendered depth alone tracks almost without drift."""
+    from advslam.data.synth.render import SYNTH_CAMERA, Renderer
+    from advslam.data.tum import Frame
+
+    renderer, rng = Renderer(seed=0), np.random.default_rng(0)
+    centre, pitch = np.array([0.9, -0.9, 1.4]), np.deg2rad(-15.0)
+    frames = []
+    for i in range(int(total_deg / deg_per_frame) + 1):
+        yaw = np.deg2rad(deg_per_frame * i)
+        fwd = np.array([np.cos(yaw) * np.cos(pitch), np.sin(yaw) * np.cos(pitch), np.sin(pitch)])
+        right = np.cross(fwd, [0.0, 0.0, 1.0])
+        right /= np.linalg.norm(right)
+        T = np.eye(4)
+        T[:3, 0], T[:3, 1], T[:3, 2] = right, np.cross(fwd, right), fwd  # TUM camera: x right, y down, z ahead
+        T[:3, 3] = centre + [0.15 * np.cos(yaw), 0.15 * np.sin(yaw), 0.05 * np.sin(3 * yaw)]
+        rgb, z, _ = renderer.render(T)
+        z = np.where(np.isfinite(z), z, 0.0)
+        z = np.where(z > 0, z + rng.normal(0.0, 1.0, z.shape) * 1.425e-3 * z**2, 0.0).astype(np.float32)
+        frames.append(Frame(i, i / 30.0, rgb, z, T))
+    return frames, SYNTH_CAMERA
+
+
+@pytest.mark.slow
+def test_a_sequence_that_returns_to_its_start_closes_the_loop_and_lowers_the_error(tmp_path):
+    from advslam.eval.metrics import write_tum
+    from advslam.slam.pipeline import SlamConfig
+    from advslam.slam.run import run_slam
+
+    frames, camera = _spin_sequence()
+    gt = tmp_path / "groundtruth.txt"
+    write_tum(gt, np.array([f.timestamp for f in frames]), [f.pose for f in frames])
+    runs = {lc: run_slam(frames, camera, SlamConfig(features="orb", use_loop_closure=lc), gt_path=gt,
+                         progress=False) for lc in (True, False)}
+    closed, open_ = runs[True], runs[False]
+    assert closed.metrics["n_loop_corrections"] == 1 and open_.metrics["n_loop_corrections"] == 0
+    landed = [r.index for r in closed.records if "loop correction" in r.reason]
+    assert landed[0] * 2.5 > 360  # only once the camera is back where it started
+    assert closed.metrics["ate_rmse_se3_m"] < open_.metrics["ate_rmse_se3_m"]
+    assert closed.metrics["untracked_pct"] == 0 and closed.metrics["false_tracked_pct"] <= 1.0
