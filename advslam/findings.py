@@ -7,9 +7,10 @@ control of the same group: the control's mean with its bootstrap CI over seeds (
 Verdict rule (:func:`verdict`): does the attack's run differ from the control's runs by more than the
 control's own run-to-run spread? An attack of one run (a deterministic attack) has an effect *beyond noise*
 when it lies outside the control's 95 % prediction interval for one run (:func:`advslam.stats.prediction_interval`);
-an attack over several seeds when the 95 % bootstrap CI of the difference of the two means excludes 0
+an attack over several seeds when the 95 % (Welch) CI of the difference of the two means excludes 0
 (:func:`advslam.stats.mean_difference`). Above: ``larger than noise``; below: ``smaller than noise``; else
-``no effect beyond noise``. A control of one seed has no spread, so it gives no verdict. (The CI of the
+``no effect beyond noise``. A control of one seed, or whose seeds all give the same value (e.g. 0 %
+untracked), has no spread to judge by, so it gives no verdict. (The CI of the
 control's *mean* is the wrong yardstick for one run: it narrows with every seed, and one run with no effect
 then lands outside it by scatter.) The sentence templates live here; every number in them comes from a scrap,
 never from this file.
@@ -49,14 +50,17 @@ SCHEDULE_CONTROLS = {"time": ("random", "random frames"), "spatial": ("spatial-r
 #: Verdicts (the rule is :func:`verdict`).
 BEYOND, BELOW, NONE, UNDECIDED = ("larger than noise", "smaller than noise", "no effect beyond noise",
                                   "no verdict (control of one seed: no spread)")
+NO_SPREAD = "no verdict (the control's seeds all give the same value: no spread)"
 
 
 def verdict(attack: list[float], control: list[float]) -> tuple[str, Estimate | None]:
     """The verdict of ``attack``'s runs against ``control``'s and the interval it used (see the module
     docstring): the control's prediction interval for one attacked run, else the CI of the difference of means;
-    None with a control of one seed."""
+    None with a control of one seed or of no spread."""
     if len(control) < 2:
         return UNDECIDED, None
+    if len(set(control)) == 1:
+        return NO_SPREAD, None
     if len(attack) < 2:
         pi = prediction_interval(control)
         value, low, high = attack[0], pi.low, pi.high
@@ -90,20 +94,16 @@ class Finding:
     @property
     def sentence(self) -> str:
         name, unit = METRICS[self.metric]
-        att = f"{self.attack.mean:.4g}" if self.attack.n < 2 else \
-            f"{self.attack.mean:.4g} [{self.attack.low:.2g}, {self.attack.high:.2g}] ({self.attack.n} seeds)"
-        ctl = f"{self.control.mean:.4g}{unit} (1 seed)" if self.control.n < 2 else \
-            f"{self.control.mean:.4g} [{self.control.low:.2g}, {self.control.high:.2g}]{unit} ({self.control.n} seeds"
-        if self.control.n >= 2 and self.interval is not None:
-            i = self.interval
-            ctl += (f"; one run falls in [{i.low:.2g}, {i.high:.2g}]{unit})" if self.attack.n < 2 else
-                    f"; difference {i.mean:+.2g} [{i.low:+.2g}, {i.high:+.2g}]{unit})")
-        elif self.control.n >= 2:
-            ctl += ")"
+        a, c, i = self.attack, self.control, self.interval
+        att = f"{a.mean:.4g}{unit}" if a.n < 2 else f"{a.mean:.4g} [{a.low:.4g}, {a.high:.4g}]{unit} ({a.n} seeds)"
+        ctl = f"{c.mean:.4g}{unit} (1 seed)" if c.n < 2 else f"{c.mean:.4g} [{c.low:.4g}, {c.high:.4g}]{unit} ({c.n} seeds)"
         frames = f" with {self.attacked_pct:.0f} % of frames attacked" if self.attacked_pct is not None else ""
+        spread = ("" if i is None else
+                  f"; 95 % of its single runs fall in [{i.low:.4g}, {i.high:.4g}]{unit}" if a.n < 2 else
+                  f"; attack − {self.control_name}: {i.mean:+.4g} [{i.low:+.4g}, {i.high:+.4g}]{unit}")
         verdict = self.verdict if self.control_name == CONTROL else self.verdict.replace(CONTROL, self.control_name)
-        return (f"{self.condition}, {self.sequence}: {name} {att}{unit}{frames} against {self.control_name} {ctl}: "
-                f"**{verdict}** (`{self.notebook}`)")
+        return (f"{self.condition}, {self.sequence}: {name} {att}{frames} against {self.control_name} {ctl}"
+                f"{spread}: **{verdict}** (`{self.notebook}`)")
 
 
 def _label(method: str, surrogate: str, eps: float, schedule: str) -> str:
@@ -176,7 +176,7 @@ def calibration_lines(found: list[Finding]) -> list[str]:
     surrogate (a control that carries no ImageNet attack) should collect no more "larger" than that. So the split
     between "larger" and "smaller than noise", and the random-weights count, say how much of the verdicts is
     scatter."""
-    noise = [f for f in found if f.control_name == CONTROL and f.verdict != UNDECIDED]
+    noise = [f for f in found if f.control_name == CONTROL and f.interval is not None]
     if not noise:
         return []
     larger, smaller = sum(f.verdict == BEYOND for f in noise), sum(f.verdict == BELOW for f in noise)
@@ -199,7 +199,8 @@ def findings_markdown(results: dict) -> list[str]:
              "the control's mean and 95 % bootstrap CI over its seeds. An attack of one run has an effect "
              "*beyond noise* when it lies outside the control's 95 % prediction interval for one run (the "
              "control's run-to-run spread); an attack over several seeds when the 95 % CI of the difference of "
-             "the means excludes 0. With one control seed there is no spread and no verdict. "
+             "the means excludes 0. A control of one seed, or whose seeds all agree, has no spread and gives no "
+             "verdict. "
              "Sentences and rule: `advslam/findings.py`; numbers: the scraps of the notebook named.", ""]
     if not found:
         return lines + ["_no attack with a noise control in these results_", ""]

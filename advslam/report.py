@@ -277,8 +277,9 @@ def limitations_markdown(results: dict) -> list[str]:
             f"- **Detector** (Spatially-Adaptive): {detectors}. The study uses YOLOv4; here Yolo-Fastest on the "
             "real frames and the renderer's true boxes (oracle) on the synthetic sequence: fewer, looser boxes "
             "change which pixels are attacked.",
-            "- **Seeds.** The noise control runs over five seeds; a prediction interval from five values is wide "
-            "(t = 2.78) and assumes normal scatter, so a verdict near its edge is weak evidence either way.", ""]
+            "- **Seeds.** The noise control runs over `noise_seeds` (five in the batches); a prediction interval "
+            "from so few values is wide (t = 2.78 at five) and assumes normal scatter, so a verdict near its edge "
+            "is weak evidence either way.", ""]
 
 
 def write_report(results_path: str | Path, out: str | Path) -> dict:

@@ -91,25 +91,21 @@ def prediction_interval(values: Sequence[float], *, confidence: float = CONFIDEN
     return Estimate(float(a.mean()), float(a.mean()) - half, float(a.mean()) + half, int(a.size))
 
 
-def mean_difference(attack: Sequence[float], control: Sequence[float], *, confidence: float = CONFIDENCE,
-                    seed: int = 0, resamples: int = RESAMPLES) -> Estimate:
-    """mean(attack) - mean(control) of two independent samples (different seeds, not paired), with a
-    two-sample bootstrap CI (each sample resampled on its own)."""
+def mean_difference(attack: Sequence[float], control: Sequence[float], *,
+                    confidence: float = CONFIDENCE) -> Estimate:
+    """mean(attack) - mean(control) of two independent samples (different seeds, not paired), with Welch's t
+    interval (scipy). Not a bootstrap: with 3-5 values a side a two-sample bootstrap CI is too narrow (it
+    called 11-19 % of no-effect pairs "beyond" in simulation, against Welch's 4 %)."""
+    from scipy.stats import ttest_ind
+
     a, c = _values(attack, "mean_difference attack"), _values(control, "mean_difference control")
-    diff = float(a.mean() - c.mean())
+    diff, n = float(a.mean() - c.mean()), int(min(a.size, c.size))
     if a.size < 2 or c.size < 2:
-        return Estimate(diff, math.nan, math.nan, int(min(a.size, c.size)))
-    if np.all(a == a[0]) and np.all(c == c[0]):
-        return Estimate(diff, diff, diff, int(min(a.size, c.size)))
-    from scipy.stats import bootstrap
-
-    def stat(x, y, axis=-1):
-        return np.mean(x, axis=axis) - np.mean(y, axis=axis)
-
-    res = bootstrap((a, c), stat, confidence_level=confidence, n_resamples=resamples, method="percentile",
-                    random_state=np.random.default_rng(seed))
-    return Estimate(diff, float(res.confidence_interval.low), float(res.confidence_interval.high),
-                    int(min(a.size, c.size)))
+        return Estimate(diff, math.nan, math.nan, n)
+    if a.var() == 0 and c.var() == 0:
+        return Estimate(diff, diff, diff, n)
+    ci = ttest_ind(a, c, equal_var=False).confidence_interval(confidence)
+    return Estimate(diff, float(ci.low), float(ci.high), n)
 
 
 @dataclass(frozen=True)

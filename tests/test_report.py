@@ -158,6 +158,8 @@ def test_one_attacked_run_is_beyond_noise_only_outside_the_controls_prediction_i
     # outside the CI of the control's mean but inside its run-to-run spread: scatter, not an effect
     assert findings.verdict([(ci.high + pi.high) / 2], control)[0] == findings.NONE
     assert findings.verdict([0.05], [0.01]) == (findings.UNDECIDED, None)
+    # every noise seed left 0 % untracked: no spread to judge one frame lost (or fifty) by
+    assert findings.verdict([0.67], [0.0] * 5) == (findings.NO_SPREAD, None)
 
 
 def test_an_attack_over_seeds_is_beyond_noise_when_the_difference_of_means_excludes_zero() -> None:
@@ -168,6 +170,18 @@ def test_an_attack_over_seeds_is_beyond_noise_when_the_difference_of_means_exclu
     assert said == findings.BEYOND and diff.low > 0 and diff.mean == pytest.approx(0.0088)
     assert findings.verdict([0.011, 0.013, 0.010, 0.012, 0.012], control)[0] == findings.NONE
     assert findings.verdict([0.001, 0.002, 0.001, 0.002, 0.001], control)[0] == findings.BELOW
+
+
+def test_with_no_effect_about_one_verdict_in_twenty_says_beyond_or_below() -> None:
+    """Both halves of the rule, simulated with no effect: one run against five control seeds (prediction
+    interval) and three or five attacked seeds against five (Welch's CI of the difference)."""
+    from advslam import findings
+
+    rng = np.random.default_rng(1)
+    for n_attack in (1, 3, 5):
+        calls = sum(findings.verdict(list(rng.normal(1, 0.2, n_attack)), list(rng.normal(1, 0.2, 5)))[0]
+                    != findings.NONE for _ in range(1000))
+        assert 0.02 < calls / 1000 < 0.08, n_attack
 
 
 def test_the_prediction_interval_covers_a_new_run_95_percent_of_the_time() -> None:
@@ -194,7 +208,8 @@ def test_a_finding_states_the_scraps_numbers_the_controls_ci_and_the_notebook() 
     assert (f.control.mean, f.control.low, f.control.high, f.control.n) == (ci.mean, ci.low, ci.high, 3)
     assert f.verdict == findings.BEYOND and f.notebook == "02_all_frames" and f.interval == pi
     assert f.sentence.startswith("FGSM ε = 0.1, All-frames, synthetic: ATE 0.05 m against noise ")
-    assert f"[{ci.low:.2g}, {ci.high:.2g}] m (3 seeds; one run falls in [{pi.low:.2g}, {pi.high:.2g}] m)" in f.sentence
+    assert (f"[{ci.low:.4g}, {ci.high:.4g}] m (3 seeds); 95 % of its single runs fall in "
+            f"[{pi.low:.4g}, {pi.high:.4g}] m: **larger than noise**") in f.sentence
     assert "`02_all_frames`" in f.sentence
 
 

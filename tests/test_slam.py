@@ -114,17 +114,31 @@ def test_background_ba_solves_as_in_line(head):
     assert problem is not None and len(problem.kf_ids) >= 3 and len(problem.obs_lm) > 100
     local = ba.solve(problem)
     worker = ba.worker("ba")
-    worker.send(ba.solve, problem)
-    remote = worker.receive()
+    remote = worker.receive(worker.send(ba.solve, problem))
     np.testing.assert_array_equal(remote.poses, local.poses)
     np.testing.assert_array_equal(remote.points, local.points)
     assert remote.error_after < remote.error_before
     np.testing.assert_allclose(remote.poses[0], problem.poses[0], atol=1e-6)  # the gauge keyframe stays put
-    worker.send(ba.solve, "not a problem")
+    job = worker.send(ba.solve, "not a problem")
     with pytest.raises(AttributeError):
-        worker.receive()
+        worker.receive(job)
+    # A result nobody collected (a run stopped between submit and collect) is never taken for a later job's.
+    worker.send(ba.solve, problem)
+    assert worker.receive(worker.send(len, [1, 2, 3])) == 3
     stats = ba.apply(slam.map, head.camera, problem, local)
     assert stats.n_keyframes == len(problem.kf_ids) and stats.n_outliers < 0.1 * len(problem.obs_lm)
+
+
+def test_a_worker_that_dies_mid_job_raises_a_clear_error_instead_of_hanging():
+    import os
+
+    from advslam.slam import ba
+
+    ticket = ba.Ticket.submit("ba", os._exit, 3)  # the job kills the worker process
+    with pytest.raises(SlamError, match=r"the ba worker \(pid \d+\) exited with code 3; run with "
+                                        r"SlamConfig\(ba_background=False\)"):
+        ticket.result()
+    assert ba.worker("ba").alive()  # the next job gets a new worker
 
 
 def test_black_frames_go_lost_then_relocalize(head, tmp_path):

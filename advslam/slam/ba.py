@@ -206,30 +206,56 @@ def apply(smap, camera, p: BAProblem, s: BASolution, outlier_px: float = 4.0) ->
 
 
 class _Worker:
-    """A ``python -m advslam.slam.ba`` child that runs pickled ``(function, problem)`` pairs read from its stdin
-    (the windowed BA's :func:`solve`, the loop closer's pose graph) and writes back each result in order.
+    """A ``python -m advslam.slam.ba`` child that runs pickled ``(job, function, problem)`` triples read from its
+    stdin (the windowed BA's :func:`solve`, the loop closer's pose graph) and writes back ``(job, result)``.
 
     A plain subprocess rather than multiprocessing: spawn and forkserver re-import the parent's main module,
     which breaks every user script without an ``if __name__ == "__main__"`` guard, and fork would copy the
-    parent's torch/OpenMP thread pools half-alive.
+    parent's torch/OpenMP thread pools half-alive. Jobs are numbered so that a result nobody collected (a run
+    stopped between a submit and its collect) is never taken for the next run's.
     """
 
     def __init__(self, role: str) -> None:
         self.role = role
         self.proc = subprocess.Popen([sys.executable, "-m", "advslam.slam.ba"], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE)
+        self._jobs = 0
 
-    def send(self, fn, problem) -> None:
-        _write(self.proc.stdin, (fn, problem))
+    def _died(self) -> str:
+        return (f"the {self.role} worker (pid {self.proc.pid}) exited with code {self.proc.wait()}; run with "
+                f"SlamConfig({self.role}_background=False) to see the error inline")
 
-    def receive(self):
-        out = _read(self.proc.stdout)
-        if out is None:
-            raise SlamError(f"the {self.role} worker (pid {self.proc.pid}) exited with code {self.proc.wait()}; "
-                            f"run with SlamConfig({self.role}_background=False) to see the error inline")
-        if isinstance(out, BaseException):
-            raise out
-        return out
+    def send(self, fn, problem) -> int:
+        """Start ``fn(problem)``; returns the job number to :meth:`receive` its result with."""
+        self._jobs += 1
+        try:
+            _write(self.proc.stdin, (self._jobs, fn, problem))
+        except (BrokenPipeError, OSError) as e:
+            raise SlamError(self._died()) from e
+        except BaseException:  # e.g. Ctrl-C mid-write: the pipe holds half a job, so this worker is done
+            self.proc.kill()
+            raise
+        return self._jobs
+
+    def receive(self, job: int):
+        """The result of ``job`` (raised if it is an exception); results of earlier jobs are read past."""
+        while True:
+            try:
+                out = _read(self.proc.stdout)
+            except (OSError, EOFError, pickle.UnpicklingError) as e:
+                raise SlamError(self._died()) from e
+            except BaseException:  # e.g. Ctrl-C mid-read: the rest of the message would be read as the next
+                self.proc.kill()
+                raise
+            if out is None:
+                raise SlamError(self._died())
+            done, result = out
+            if done == job:
+                break
+            logger.debug("%s worker: dropped the uncollected result of job %d", self.role, done)
+        if isinstance(result, BaseException):
+            raise result
+        return result
 
     def alive(self) -> bool:
         return self.proc.poll() is None
@@ -252,13 +278,30 @@ _WORKERS: dict[str, _Worker] = {}
 
 
 def worker(role: str = "ba") -> _Worker:
-    """One worker per role for the whole Python session (starting one costs about a second). Roles do not
-    share one: each reads its results in the order it sent problems (ORB-SLAM2's LocalMapping and LoopClosing
-    are separate threads for the same reason)."""
+    """One worker per role for the whole Python session (starting one costs about a second); a dead one is
+    replaced. Roles do not share one, so one role's wait never queues behind the other's job (ORB-SLAM2's
+    LocalMapping and LoopClosing are separate threads). Collect from the worker that was sent to (a
+    :class:`Ticket`): a replacement never ran the job."""
     w = _WORKERS.get(role)
     if w is None or not w.alive():
         w = _WORKERS[role] = _Worker(role)
     return w
+
+
+@dataclass(frozen=True)
+class Ticket:
+    """A job in flight: the worker it was sent to and its number there."""
+
+    worker: _Worker
+    job: int
+
+    @classmethod
+    def submit(cls, role: str, fn, problem) -> "Ticket":
+        w = worker(role)
+        return cls(w, w.send(fn, problem))
+
+    def result(self):
+        return self.worker.receive(self.job)
 
 
 class BackgroundBA:
@@ -271,7 +314,7 @@ class BackgroundBA:
 
     def __init__(self, smap, camera) -> None:
         self.map, self.camera = smap, camera
-        self._pending: BAProblem | None = None
+        self._pending: tuple[BAProblem, Ticket] | None = None
 
     @property
     def pending(self) -> bool:
@@ -280,18 +323,17 @@ class BackgroundBA:
     def submit(self, problem: BAProblem) -> None:
         if self._pending is not None:
             raise SlamError("collect() the running bundle adjustment before submitting another")
-        worker("ba").send(solve, problem)
-        self._pending = problem
+        self._pending = problem, Ticket.submit("ba", solve, problem)
 
     def collect(self) -> BAStats | None:
         if self._pending is None:
             return None
-        problem, self._pending = self._pending, None
-        return apply(self.map, self.camera, problem, worker("ba").receive())
+        (problem, ticket), self._pending = self._pending, None
+        return apply(self.map, self.camera, problem, ticket.result())
 
 
 def _serve() -> None:
-    """The worker's loop: (function, problem) in, its result (or the exception) out, until stdin closes."""
+    """The worker's loop: (job, function, problem) in, (job, result or the exception) out, until stdin closes."""
     # Ctrl-C (or a Jupyter kernel's interrupt/shutdown) reaches the whole process group; the tracker handles
     # it, and this worker ends when the tracker's end of the pipe closes.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -301,13 +343,13 @@ def _serve() -> None:
     # One core: GTSAM's TBB pool would otherwise spread over all of them and stall the tracker's OpenMP teams.
     os.sched_setaffinity(0, {max(os.sched_getaffinity(0))})
     sys.stdout = sys.stderr  # nothing but results may reach the pipe
-    while (job := _read(stdin)) is not None:
+    while (msg := _read(stdin)) is not None:
+        job, fn, problem = msg
         try:
-            fn, problem = job
             out = fn(problem)
         except Exception as e:  # handed back to the tracker, which raises it
             out = e
-        _write(stdout, out)
+        _write(stdout, (job, out))
 
 
 if __name__ == "__main__":

@@ -238,7 +238,7 @@ class LoopCloser:
         self.log: list[dict] = []
         self.global_ba = bool(global_ba)
         self.background = bool(background)
-        self._pending: ClosePlan | None = None  # a loop whose pose graph the worker is solving
+        self._pending: tuple | None = None  # (ClosePlan, ba.Ticket): a loop whose pose graph the worker solves
 
     # ------------------------------------------------------------------ database
     def _insert(self, kf_id: int, bow: BowVector) -> None:
@@ -297,21 +297,18 @@ class LoopCloser:
         if not self.background:
             corr = self.close(smap, cand)
             return corr.to_hook() if corr is not None else None
-        from advslam.slam.ba import worker
+        from advslam.slam.ba import Ticket
 
         plan = self.plan_close(smap, cand)
-        worker("loop").send(solve_pose_graph, plan.problem)
-        self._pending = plan
+        self._pending = plan, Ticket.submit("loop", solve_pose_graph, plan.problem)
         return None
 
     def _collect(self, smap) -> LoopCorrection | None:
         """Wait for the pose graph in flight, if any, and its correction against the map as it is now."""
         if self._pending is None:
             return None
-        from advslam.slam.ba import worker
-
-        plan, self._pending = self._pending, None
-        return self.finish_close(smap, plan, worker("loop").receive())
+        (plan, ticket), self._pending = self._pending, None
+        return self.finish_close(smap, plan, ticket.result())
 
     def finish(self, smap) -> HookCorrection | None:
         """The run ends: the loop still in flight lands. With ``global_ba``, after an accepted loop, a bundle
