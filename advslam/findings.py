@@ -62,17 +62,12 @@ def verdict(attack: list[float], control: list[float]) -> tuple[str, Estimate | 
     if len(set(control)) == 1:
         return NO_SPREAD, None
     if len(attack) < 2:
-        pi = prediction_interval(control)
-        value, low, high = attack[0], pi.low, pi.high
-        interval = pi
+        interval = prediction_interval(control)
+        above, below = attack[0] > interval.high, attack[0] < interval.low
     else:
         interval = mean_difference(attack, control)
-        value, low, high = 0.0, -interval.high, -interval.low  # the difference's CI, read as "0 outside it"
-    if value > high:
-        return BEYOND, interval
-    if value < low:
-        return BELOW, interval
-    return NONE, interval
+        above, below = interval.low > 0, interval.high < 0
+    return (BEYOND if above else BELOW if below else NONE), interval
 
 
 @dataclass(frozen=True)

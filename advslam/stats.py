@@ -87,8 +87,9 @@ def prediction_interval(values: Sequence[float], *, confidence: float = CONFIDEN
     a = _values(values, "prediction_interval")
     if a.size < 2:
         return Estimate(float(a.mean()), math.nan, math.nan, int(a.size))
+    mean = float(a.mean())
     half = float(t.ppf(0.5 + confidence / 2, a.size - 1) * a.std(ddof=1) * math.sqrt(1 + 1 / a.size))
-    return Estimate(float(a.mean()), float(a.mean()) - half, float(a.mean()) + half, int(a.size))
+    return Estimate(mean, mean - half, mean + half, int(a.size))
 
 
 def mean_difference(attack: Sequence[float], control: Sequence[float], *,
