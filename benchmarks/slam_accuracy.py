@@ -1,7 +1,7 @@
 """Accuracy and tracking honesty of the SLAM back ends: front ends x profiles x sequences (x RANSAC seeds).
 
     python benchmarks/slam_accuracy.py [SEQ_DIR ...] [--features xfeat,orb] [--profiles full,orbslam2,vo]
-                                       [--seed 0 [--seed 1 ...]] [--synth-frames 150]
+                                       [--seed 0 [--seed 1 ...]] [--synth-frames 150] [--set KEY=VALUE ...]
 
 Default sequences: the shared fr1_xyz head (150 frames) and fr1_rpy head (200 frames) under
 ``$ADVSLAM_SHARED/data/tum/``, and the synthetic sequence (``advslam.data.synth``, seed 0, rendered into the
@@ -9,7 +9,8 @@ cache on first use). Each run is the deterministic default mode through :func:`a
 so the numbers are those a ``metrics.json`` holds. Prints one line per run and, as its LAST line, one JSON
 object ``{sequence: {front_end: {profile: {ate_rmse_se3_m, untracked_pct, false_tracked_pct, fps}}}}``;
 with several ``--seed``, each metric is the list over seeds plus ``ate_mean`` / ``ate_spread_pct`` (max - min
-over the mean), the robustness goal of issue 10.
+over the mean), the robustness goal of issue 10. ``--set`` overrides a :class:`SlamConfig` field for every run
+(an ablation: ``--set cull_keyframes=false``); values are read as JSON, else taken as strings.
 """
 
 from __future__ import annotations
@@ -38,6 +39,24 @@ def _sequences(args, ap) -> list[Path]:
     return [root / "data/tum" / h for h in HEADS] + [ensure_synthetic(frames=args.synth_frames, seed=0)]
 
 
+def _overrides(pairs: list[str], ap) -> dict:
+    import dataclasses
+
+    from advslam.slam.pipeline import SlamConfig
+
+    fields = {f.name for f in dataclasses.fields(SlamConfig)}
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or key not in fields:
+            ap.error(f"--set {pair!r}: expected KEY=VALUE with KEY a SlamConfig field ({', '.join(sorted(fields))})")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     from advslam.data.tum import TumSequence
     from advslam.slam.profiles import PROFILES
@@ -50,7 +69,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--profiles", default=",".join(PROFILES))
     ap.add_argument("--seed", type=int, action="append", default=None, help="RANSAC seed (repeat for several)")
     ap.add_argument("--synth-frames", type=int, default=150)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a SlamConfig field")
     args = ap.parse_args(argv)
+    overrides = _overrides(args.set, ap)
     logging.basicConfig(level=logging.WARNING)
     seeds = args.seed or [0]
     out: dict = {}
@@ -62,9 +83,11 @@ def main(argv: list[str] | None = None) -> int:
             for prof in args.profiles.split(","):
                 runs = []
                 for seed in seeds:
-                    cfg = SlamConfig(features=fe, profile=prof, seed=seed)
+                    cfg = SlamConfig(features=fe, profile=prof, seed=seed, **overrides)
                     res = run_slam(frames, seq.camera, cfg, gt_path=seq.groundtruth_path, progress=False)
                     m = {k: float(res.metrics[k]) for k in METRICS}
+                    m.update(n_keyframes=res.n_keyframes, n_culled_keyframes=res.n_culled_keyframes,
+                             n_loop_corrections=res.n_loop_corrections)
                     runs.append(m)
                     print(f"{name} {fe} {prof} seed={seed}: " + " ".join(f"{k}={v:.4f}" for k, v in m.items()),
                           file=sys.stderr, flush=True)

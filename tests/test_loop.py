@@ -85,7 +85,7 @@ def _run(views: list[View], camera, features: str, drift: float, closer: LoopClo
         uv, z = undistort_points(camera, feats.keypoints), sample_depth(v.depth, feats.keypoints)
         kf = Keyframe(id=n, frame_index=v.index, timestamp=float(n), T_wc=T, features=feats, uv=uv, z=z,
                       landmark_ids=np.full(len(feats), -1, np.int64))
-        smap.keyframes.append(kf)
+        smap.add_keyframe(kf)
         if n:
             ids, P, D = smap.local_landmarks(smap.keyframes[-4:-1])
             iq, il = match_descriptors(feats.descriptors, D)
@@ -326,7 +326,7 @@ def test_pose_graph_spreads_a_loop_error_and_is_deterministic():
         drifted.append(drifted[-1] @ np.linalg.inv(truth[k - 1]) @ truth[k] @ E)
     smap = Map()
     for k, T in enumerate(drifted):
-        smap.keyframes.append(Keyframe(k, k, float(k), T, None, np.zeros((0, 2)), np.zeros(0), np.zeros(0, np.int64)))
+        smap.add_keyframe(Keyframe(k, k, float(k), T, None, np.zeros((0, 2)), np.zeros(0), np.zeros(0, np.int64)))
     loop = (0, n - 1, np.linalg.inv(truth[0]) @ truth[n - 1])
     problem = build_pose_graph(smap, [loop], fixed_kf=0, covis={})
     a, b = solve_pose_graph(problem), solve_pose_graph(problem)

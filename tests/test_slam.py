@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import subprocess
 import sys
 
@@ -101,6 +102,26 @@ def test_runs_are_bit_identical(head):
         return res.poses
 
     np.testing.assert_array_equal(poses(), poses())
+
+
+_RUN_TO_NPY = """
+import sys, numpy as np
+from advslam.data.tum import TumSequence
+from advslam.slam.pipeline import SlamConfig
+from advslam.slam.run import run_slam
+seq = TumSequence(sys.argv[1], max_frames=60)
+np.save(sys.argv[2], run_slam(list(seq), seq.camera, SlamConfig(features="orb"), progress=False).poses)
+"""
+
+
+def test_runs_do_not_depend_on_the_blas_thread_count(xyz_head, tmp_path):
+    """The tracker keeps numpy's and scipy's BLAS on one thread, so the bits of a run do not depend on how many
+    threads the environment gives BLAS (a 2-core laptop and a 64-core server agree)."""
+    for n in ("1", "2"):
+        env = dict(os.environ, OPENBLAS_NUM_THREADS=n)
+        subprocess.run([sys.executable, "-c", _RUN_TO_NPY, str(xyz_head), str(tmp_path / f"{n}.npy")], env=env,
+                       check=True, capture_output=True)
+    np.testing.assert_array_equal(np.load(tmp_path / "1.npy"), np.load(tmp_path / "2.npy"))
 
 
 def test_background_ba_solves_as_in_line(head):

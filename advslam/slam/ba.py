@@ -80,10 +80,15 @@ class BASolution:
 
 def build_problem(smap, camera, window: int = 10, sigma_px: float = 1.0, huber_k: float = 1.345,
                   max_iterations: int = 10, min_obs: int = 2, max_landmarks: int = 500,
-                  whole_map: bool = False) -> BAProblem | None:
+                  whole_map: bool = False, min_covisible: int = 15) -> BAProblem | None:
     """The newest keyframe of ``smap``, its ``window - 1`` most covisible keyframes and their landmarks, plus
     up to ``window`` held keyframes that also observe them; None when too few to adjust. ``whole_map``:
     every keyframe (a global BA: only the first is held).
+
+    A covisible keyframe is one sharing at least ``min_covisible`` landmarks with the newest (ORB-SLAM2's
+    covisibility-graph edge, 15), or the one sharing most when none does. A keyframe sharing a handful is
+    no neighbour to optimise: its pose, free in the window, rests on those few points (measured: with
+    keyframe culling thinning the map, such a keyframe turned 45 deg in one BA on fr1_rpy).
 
     At most ``max_landmarks`` landmarks take part, those seen by most window keyframes first: a few hundred
     well-observed points fix the poses as well as thousands do, at a fraction of the cost.
@@ -93,7 +98,9 @@ def build_problem(smap, camera, window: int = 10, sigma_px: float = 1.0, huber_k
         local = list(smap.keyframes)
     else:
         covis = smap.covisible(newest)
-        local = [newest] + [smap.keyframes[k] for k in sorted(covis, key=lambda k: (-covis[k], -k))[: window - 1]]
+        strong = {k: n for k, n in covis.items() if n >= min_covisible}
+        covis = strong or dict(sorted(covis.items(), key=lambda kv: (-kv[1], -kv[0]))[:1])
+        local = [newest] + [smap.keyframe(k) for k in sorted(covis, key=lambda k: (-covis[k], -k))[: window - 1]]
     if len(local) < 2:
         return None
     kfs = sorted(local, key=lambda kf: kf.id)
@@ -126,7 +133,7 @@ def build_problem(smap, camera, window: int = 10, sigma_px: float = 1.0, huber_k
     fixed = sorted(sorted(counts, key=lambda k: (-counts[k], -k))[:window])
     if kfs[0].id == 0 or not fixed:  # the first keyframe defines the world and never moves (as in ORB-SLAM2)
         fixed, kfs = sorted(fixed + [kfs[0].id]), kfs[1:]
-    kfs = [smap.keyframes[k] for k in fixed] + kfs
+    kfs = [smap.keyframe(k) for k in fixed] + kfs
     n_fixed = len(fixed)
     obs_lm, obs_kf, obs_kp = [], [], []
     for i, kf in enumerate(kfs):
@@ -183,7 +190,7 @@ def apply(smap, camera, p: BAProblem, s: BASolution, outlier_px: float = 4.0) ->
     from advslam.slam.geometry import project
 
     for kid, T in zip(p.kf_ids[p.n_fixed:], s.poses[p.n_fixed:]):
-        smap.keyframes[int(kid)].T_wc = T
+        smap.keyframe(kid).T_wc = T
     for lid, P in zip(p.lm_ids, s.points):
         smap.landmarks[int(lid)].position = P
     n_out = 0

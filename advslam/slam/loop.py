@@ -231,6 +231,7 @@ class LoopCloser:
         self._inverted: dict[int, list[int]] = {}
         self._order: list[int] = []  # keyframe ids in insertion order
         self._groups: list[tuple[frozenset[int], int]] = []  # previous query's candidate groups, consistency
+        self._n_inserted = 0  # keyframes ever inserted (culled ones included: the gap counts keyframe ids)
         self._last_loop_at = -1  # insertion count at the last accepted loop
         self._min_score = float("nan")  # the last query's acceptance floor
         self.loops: list[tuple[int, int, np.ndarray]] = []  # accepted loop edges (match, query, T_match_query)
@@ -246,6 +247,7 @@ class LoopCloser:
         for w in bow.words:
             self._inverted.setdefault(int(w), []).append(kf_id)
         self._order.append(kf_id)
+        self._n_inserted += 1
 
     def remove(self, kf_id: int) -> None:
         """Forget a culled keyframe."""
@@ -257,6 +259,15 @@ class LoopCloser:
             if kf_id in lst:
                 lst.remove(kf_id)
         self._order.remove(kf_id)
+
+    def protected(self) -> set[int]:
+        """Keyframes keyframe culling must keep: the ends of every accepted loop edge and of the loop in
+        flight (ORB-SLAM2 never erases a keyframe with loop edges, nor one the loop thread is using)."""
+        ids = {int(k) for a, b, _ in self.loops for k in (a, b)}
+        if self._pending is not None:
+            cand = self._pending[0].candidate
+            ids |= {int(cand.query_id), int(cand.match_id)}
+        return ids
 
     def score(self, a: int, b: int) -> float:
         return l1_score(self.bows[a], self.bows[b])
@@ -338,8 +349,8 @@ class LoopCloser:
         self.stats.queries += 1
         bow = self.vocab.bow(kf.features.descriptors) if bow is None else bow
         kfs = {int(k.id): k for k in smap.keyframes}
-        if len(self._order) < self.min_gap or (self._last_loop_at >= 0
-                                                and len(self._order) - self._last_loop_at < self.min_gap):
+        if self._n_inserted < self.min_gap or (self._last_loop_at >= 0
+                                               and self._n_inserted - self._last_loop_at < self.min_gap):
             self._groups = []
             return []
         connected = _neighbours(smap, kf, self.covisible_min)
@@ -579,7 +590,7 @@ class LoopCloser:
         shift = max(pose_delta(kfs[k].T_wc, T)[0] for k, T in poses.items())
         corr = LoopCorrection(cand, poses, landmarks, fusions, observations, sol.iterations, sol.error_before,
                               sol.error_after, shift)
-        self._last_loop_at = len(self._order)
+        self._last_loop_at = self._n_inserted
         self._groups = []
         self.stats.accepted += 1
         dt, dr = pose_delta(plan.before[cand.query_id], cand.T_wc)

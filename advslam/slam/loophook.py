@@ -6,6 +6,9 @@ return a :class:`LoopCorrection`, which the tracker applies at once, in the trac
 does in the background must be collected at these calls, never "when it is ready", so a run lands every
 correction at the same frame whatever the machine's speed (the same rule as the windowed BA in
 :mod:`advslam.slam.ba`), and the deterministic default stays bit-reproducible.
+
+Keyframe culling asks two optional methods of a closer: ``protected()``, the keyframe ids it must keep
+(the ends of its loops), and ``remove(kf_id)``, called for each keyframe culled from the map.
 """
 
 from __future__ import annotations

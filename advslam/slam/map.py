@@ -4,6 +4,8 @@ The covisibility graph is implicit in the observations (two keyframes are neighb
 landmarks they share) and is read by :meth:`Map.covisible`, which is cheap at this map size, rather than kept
 as a second structure that every BA outlier removal would have to update. Landmarks count how often tracking
 predicted them visible and how often it found them, for ORB-SLAM2's culling (:meth:`Map.cull_landmarks`).
+Keyframes are keyed by id (ids grow with insertion and are never reused), so a culled keyframe
+(:meth:`Map.redundant_keyframe`, :meth:`Map.remove_keyframe`) leaves no gap that would shift the others.
 """
 
 from __future__ import annotations
@@ -49,16 +51,58 @@ class Landmark:
 
 class Map:
     def __init__(self) -> None:
-        self.keyframes: list[Keyframe] = []
+        self._keyframes: dict[int, Keyframe] = {}  # id -> keyframe, in insertion (= id) order
         self.landmarks: dict[int, Landmark] = {}
         self._next_landmark = 0
-        self.version = 0  #: bumped whenever landmark positions or observations change in bulk (BA)
+        self.next_keyframe_id = 0  #: the id the next keyframe gets
+        self.n_culled = 0  #: keyframes removed as redundant
+        self.version = 0  #: bumped whenever landmark positions or observations change in bulk (BA, culling)
 
     def __len__(self) -> int:
-        return len(self.keyframes)
+        return len(self._keyframes)
+
+    @property
+    def keyframes(self) -> list[Keyframe]:
+        """The map's keyframes, oldest first (a copy: add and remove through the methods)."""
+        return list(self._keyframes.values())
 
     def keyframe(self, kf_id: int) -> Keyframe:
-        return self.keyframes[kf_id]
+        return self._keyframes[int(kf_id)]
+
+    def __contains__(self, kf_id: int) -> bool:
+        return int(kf_id) in self._keyframes
+
+    def add_keyframe(self, kf: Keyframe) -> Keyframe:
+        if kf.id < self.next_keyframe_id:
+            raise ValueError(f"keyframe id {kf.id} is not new (the next free id is {self.next_keyframe_id})")
+        self._keyframes[int(kf.id)] = kf
+        self.next_keyframe_id = int(kf.id) + 1
+        return kf
+
+    def remove_keyframe(self, kf_id: int) -> Keyframe:
+        """Take a keyframe out of the map with its observations (a landmark left unobserved goes too)."""
+        kf = self._keyframes[int(kf_id)]
+        for kp in kf.observed():
+            self.remove_observation(int(kf.landmark_ids[kp]), kf.id)
+        del self._keyframes[int(kf_id)]
+        self.n_culled += 1
+        self.version += 1
+        return kf
+
+    def redundant_keyframe(self, kf: Keyframe, max_depth: float, min_observers: int = 3,
+                           ratio: float = 0.9) -> bool:
+        """ORB-SLAM2's keyframe culling test (``LocalMapping::KeyFrameCulling``): more than ``ratio`` of the
+        keyframe's close landmarks (depth in (0, ``max_depth``], ORB-SLAM2's ``ThDepth``) are observed by at
+        least ``min_observers`` other keyframes, so the map loses nothing without it. ORB-SLAM2 also asks
+        those observers to see the point at the same or a finer pyramid level; a learned front end has no
+        pyramid, so every observation counts here."""
+        kp = kf.observed()
+        kp = kp[(kf.z[kp] > 0) & (kf.z[kp] <= max_depth)]
+        if not len(kp):
+            return False
+        redundant = sum(len(self.landmarks[int(lid)].observations) - 1 >= min_observers
+                        for lid in kf.landmark_ids[kp])
+        return redundant > ratio * len(kp)
 
     def add_landmark(self, position: np.ndarray, descriptor: np.ndarray, kf: Keyframe, kp: int) -> int:
         lid = self._next_landmark
@@ -80,7 +124,7 @@ class Map:
         if lm is None or kf_id not in lm.observations:
             return
         kp = lm.observations.pop(kf_id)
-        self.keyframes[kf_id].landmark_ids[kp] = -1
+        self._keyframes[kf_id].landmark_ids[kp] = -1
         if not lm.observations:
             del self.landmarks[lid]
 
@@ -89,7 +133,7 @@ class Map:
         if lm is None:
             return
         for kid, kp in lm.observations.items():
-            self.keyframes[kid].landmark_ids[kp] = -1
+            self._keyframes[kid].landmark_ids[kp] = -1
 
     def merge_landmarks(self, keep: int, drop: int) -> None:
         """Map-point fusion: ``drop``'s observations move to ``keep`` (where its keyframe has none yet)."""
@@ -97,7 +141,7 @@ class Map:
             return
         lm_drop = self.landmarks.pop(drop)
         for kid, kp in lm_drop.observations.items():
-            kf = self.keyframes[kid]
+            kf = self._keyframes[kid]
             kf.landmark_ids[kp] = -1
             if kid not in self.landmarks[keep].observations:
                 self.observe(keep, kf, kp)
@@ -134,7 +178,7 @@ class Map:
         """``ref`` and the ``n - 1`` keyframes sharing most landmarks with it (its covisibility neighbours)."""
         counts = self.covisible(ref)
         best = sorted(counts, key=lambda k: (-counts[k], -k))[: max(n - 1, 0)]
-        return [ref] + [self.keyframes[k] for k in best]
+        return [ref] + [self._keyframes[k] for k in best]
 
     def local_landmarks(self, kfs: list[Keyframe]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Ids, world positions and descriptors of the landmarks the keyframes observe (deduplicated)."""

@@ -11,7 +11,8 @@ reference keyframe refines the feature pose. The state machine (:mod:`advslam.sl
 / LOST and which estimate to keep: too few inliers, a pose far from the motion model's prediction or a high
 reprojection error are LOST. A tracked frame that sees too little of its reference keyframe or moved far
 from it becomes a keyframe; each insertion fuses the local map's unmatched landmarks into it (instead of
-duplicating them), culls landmarks tracking rarely finds, calls the loop-closure
+duplicating them), culls landmarks tracking rarely finds and covisible keyframes whose landmarks three
+other keyframes see (ORB-SLAM2's culling, ``cull_keyframes``), calls the loop-closure
 hook (:mod:`advslam.slam.loophook`) and starts a windowed bundle adjustment (:mod:`advslam.slam.ba`). While
 LOST, every frame is matched against the whole keyframe database until one gives enough inliers
 (relocalisation). Profile ``vo`` tracks frame-to-keyframe with PnP-RANSAC and never relocalises.
@@ -43,6 +44,21 @@ from advslam.slam.tracking import max_descriptor_distance, optimize_pose, search
 
 logger = logging.getLogger(__name__)
 
+_blas = None  # threadpoolctl's controller of the loaded BLAS libraries, made on first use
+
+
+def _one_blas_thread():
+    """A context in which numpy's and scipy's BLAS/LAPACK run on one thread. The tracker's matrices are small
+    (a motion-only Jacobian is a few thousand rows by 6): a thread pool costs more than it saves there (an
+    SVD in ``least_squares``: 0.3 ms on one thread, 10 ms with two BLAS threads while the cores are busy, as
+    in a batch) and makes the result's last bits depend on the machine's core count."""
+    global _blas
+    if _blas is None:
+        from threadpoolctl import ThreadpoolController
+
+        _blas = ThreadpoolController()
+    return _blas.limit(limits=1, user_api="blas")
+
 
 @dataclass
 class SlamConfig:
@@ -72,6 +88,12 @@ class SlamConfig:
     min_motion_inliers: int = 10  #: fewer optimised inliers: the motion model failed
     pose_rounds: int = 2  #: optimise / reclassify rounds of the motion-only optimisation
     cull_landmarks: bool = True  #: ORB-SLAM2's map-point culling at each keyframe insertion
+    #: ORB-SLAM2's keyframe culling at each insertion: a covisible keyframe whose close landmarks are nearly
+    #: all (``cull_kf_ratio``) seen by 3 other keyframes goes; keyframe 0 and a loop's keyframes stay
+    cull_keyframes: bool = True
+    cull_kf_ratio: float = 0.9
+    #: ORB-SLAM2's ThDepth (close points): 40 baselines, 40 x bf / fx = 3.1 m on the Freiburg Kinects
+    cull_kf_max_depth: float = 3.1
     # PnP
     reproj_px: float = 3.0
     ransac_iters: int = 200
@@ -200,6 +222,7 @@ class SlamResult:
     n_keyframes: int
     keyframe_indices: list[int] = field(default_factory=list)
     n_loop_corrections: int = 0
+    n_culled_keyframes: int = 0  #: keyframes culled as redundant (not in ``n_keyframes``)
     metrics: dict = field(default_factory=dict)
 
     @property
@@ -313,13 +336,18 @@ class Slam:
         """Track one frame (online) and return its record."""
         t0 = time.perf_counter()
         self._check_frame(frame)
+        t = time.perf_counter()
+        feats = self.extractor(frame.rgb)  # the front end keeps its threads (torch, OpenCV)
+        t_features = time.perf_counter() - t
+        with _one_blas_thread():
+            return self._process(frame, feats, t0, t_features)
+
+    def _process(self, frame: Frame, feats: Features, t0: float, t_features: float) -> FrameRecord:
         c = self.config
         rec = FrameRecord(index=frame.index, timestamp=float(frame.timestamp))
         if self._ba is not None and self._ba.pending and len(self.records) - self._ba_frame >= c.ba_lag_frames:
             self._collect_ba(rec)
-        t = time.perf_counter()
-        feats = self.extractor(frame.rgb)
-        rec.t_features = time.perf_counter() - t
+        rec.t_features = t_features
         rec.n_keypoints = len(feats)
         depth_ok = np.isfinite(frame.depth) & (frame.depth > 0)
         rec.valid_depth_pct = 100.0 * float(depth_ok.mean())
@@ -556,10 +584,10 @@ class Slam:
             T_ref = self.ref.T_wc.copy()
             if self._collect_ba(rec):
                 T = self.ref.T_wc @ np.linalg.inv(T_ref) @ T
-        kf = Keyframe(id=len(self.map), frame_index=frame.index, timestamp=float(frame.timestamp), T_wc=T.copy(),
-                      features=feats, uv=uv, z=z, landmark_ids=np.full(len(feats), -1, np.int64),
+        kf = Keyframe(id=self.map.next_keyframe_id, frame_index=frame.index, timestamp=float(frame.timestamp),
+                      T_wc=T.copy(), features=feats, uv=uv, z=z, landmark_ids=np.full(len(feats), -1, np.int64),
                       odo_image=odo_image)
-        self.map.keyframes.append(kf)
+        self.map.add_keyframe(kf)
         for kp, lid in matches.items():
             if lid in self.map.landmarks:
                 self.map.observe(lid, kf, kp)
@@ -574,6 +602,8 @@ class Slam:
         rec.keyframe = True
         if c.cull_landmarks and c.use_local_map:  # no BA in flight here: the worker's problem names landmarks
             self.map.cull_landmarks(kf.id)
+        if c.cull_keyframes and c.use_local_map:  # (nor keyframes)
+            self._cull_keyframes(kf)
         if self.loop is not None:
             self._apply_loop(self.loop.on_keyframe(self.map, kf), rec)
         if c.use_ba and len(self.map) >= 2:
@@ -592,6 +622,45 @@ class Slam:
         if rec.pose is not None:
             self._set_pose(rec, kf, kf.T_wc.copy())
         return kf
+
+    def _cull_keyframes(self, kf: Keyframe) -> int:
+        """ORB-SLAM2's keyframe culling over the new keyframe's covisible keyframes, most covisible first and
+        one after another (a culled keyframe's observations no longer count for the next): a redundant one
+        (:meth:`Map.redundant_keyframe`) leaves the map and the loop closer's database. Keyframe 0 (the world)
+        and the keyframes of a loop (its edges, or one in flight) stay, as in ORB-SLAM2. The frames that
+        referred to a culled keyframe are re-expressed relative to its parent, so their poses keep following
+        the map's refinement. The parent is the *earlier* keyframe sharing most landmarks with it (the
+        spanning tree of :mod:`advslam.slam.posegraph` and of ORB-SLAM2, where a keyframe hangs off an older
+        one), else the latest earlier one: a later keyframe can share as many points after a revisit, but a
+        loop correction moves it with the far end of the loop, and the re-parented frames would jump with it
+        (measured: fr1_rpy head, xfeat/orbslam2, frames 4-10 moved 0.24 m against frames 1-3)."""
+        c = self.config
+        covis = self.map.covisible(kf)
+        keep = {0, kf.id} | set(getattr(self.loop, "protected", lambda: ())())
+        culled = 0
+        for kid in sorted(covis, key=lambda k: (-covis[k], -k)):
+            if kid in keep or kid not in self.map:
+                continue
+            old = self.map.keyframe(kid)
+            if not self.map.redundant_keyframe(old, c.cull_kf_max_depth, ratio=c.cull_kf_ratio):
+                continue
+            near = {k: n for k, n in self.map.covisible(old).items() if k < kid}
+            self.map.remove_keyframe(kid)
+            earlier = [k.id for k in self.map.keyframes if k.id < kid]  # keyframe 0 is never culled
+            parent = max((k for k in near if k in self.map), key=lambda k: (near[k], k), default=earlier[-1])
+            self._reparent(old, self.map.keyframe(parent))
+            if hasattr(self.loop, "remove"):
+                self.loop.remove(kid)
+            culled += 1
+        return culled
+
+    def _reparent(self, old: Keyframe, parent: Keyframe) -> None:
+        M = np.linalg.inv(parent.T_wc) @ old.T_wc
+        for rec in self.records:
+            if rec.ref_keyframe == old.id:
+                rec.ref_keyframe, rec.rel_pose = parent.id, M @ rec.rel_pose
+        if self.ref is old:
+            self.ref = parent
 
     def _fuse(self, kf: Keyframe) -> int:
         """Map-point fusion before a new keyframe creates landmarks (ORB-SLAM2's Fuse, into the new keyframe):
@@ -646,6 +715,10 @@ class Slam:
     def finish(self) -> None:
         """Land the bundle adjustment still in flight, then the loop closer's last word (called by
         :meth:`result`; the loop closer's ``finish`` runs once)."""
+        with _one_blas_thread():
+            self._finish()
+
+    def _finish(self) -> None:
         if self._ba is not None and self._ba.pending and self.records:
             self._collect_ba(self.records[-1])
         if self.loop is not None and not self._loop_finished and len(self.map):
@@ -738,7 +811,7 @@ class Slam:
         return SlamResult(records=list(self.records), timestamps=np.array([r.timestamp for r in self.records]),
                           poses=poses, tracked=tracked, n_keyframes=len(self.map),
                           keyframe_indices=[kf.frame_index for kf in self.map.keyframes],
-                          n_loop_corrections=self.n_loop_corrections)
+                          n_loop_corrections=self.n_loop_corrections, n_culled_keyframes=self.map.n_culled)
 
 
 def track(frames: Sequence[Frame] | Iterable[Frame], camera: Camera, config: SlamConfig | None = None, *,

@@ -96,7 +96,7 @@ def slam_metrics(result: SlamResult, config: SlamConfig, gt_path: str | Path | N
     metrics.update(fps=result.fps, n_keyframes=result.n_keyframes, n_frames_input=len(result.records),
                    features=config.features, profile=config.profile, mode=config.mode, config=config.to_dict(),
                    n_relocalizations=int(sum(r.relocalized for r in result.records)),
-                   n_loop_corrections=result.n_loop_corrections,
+                   n_loop_corrections=result.n_loop_corrections, n_culled_keyframes=result.n_culled_keyframes,
                    **timing_summary(result.records))
     data = {}
     if sequence_root is not None:
