@@ -8,8 +8,9 @@ Default sequences: the shared fr1_xyz head (150 frames) and fr1_rpy head (200 fr
 cache on first use). Each run is the deterministic default mode through :func:`advslam.slam.run.run_slam`,
 so the numbers are those a ``metrics.json`` holds. Prints one line per run and, as its LAST line, one JSON
 object ``{sequence: {front_end: {profile: {ate_rmse_se3_m, untracked_pct, false_tracked_pct, fps}}}}``;
-with several ``--seed``, each metric is the list over seeds plus ``ate_mean`` / ``ate_spread_pct`` (max - min
-over the mean), the robustness goal of issue 10. ``--set`` overrides a :class:`SlamConfig` field for every run
+each run also gives ``n_keyframes``, ``n_culled_keyframes`` and ``n_loop_corrections``; with several ``--seed``,
+each value is the list over seeds plus ``ate_mean`` / ``ate_spread_pct`` (max - min over the mean), the
+robustness goal of issue 10. ``--set`` overrides a :class:`SlamConfig` field for every run
 (an ablation: ``--set cull_keyframes=false``); values are read as JSON, else taken as strings.
 """
 
@@ -44,7 +45,7 @@ def _overrides(pairs: list[str], ap) -> dict:
 
     from advslam.slam.pipeline import SlamConfig
 
-    fields = {f.name for f in dataclasses.fields(SlamConfig)}
+    fields = {f.name for f in dataclasses.fields(SlamConfig)} - {"features", "profile", "seed"}  # own flags
     out = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
@@ -94,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
                 if len(runs) == 1:
                     entry = runs[0]
                 else:
-                    entry = {k: [r[k] for r in runs] for k in METRICS}
+                    entry = {k: [r[k] for r in runs] for k in runs[0]}
                     ate = np.array(entry["ate_rmse_se3_m"])
                     entry.update(ate_mean=float(ate.mean()), ate_spread_pct=float(100 * np.ptp(ate) / ate.mean()))
                 out.setdefault(name, {}).setdefault(fe, {})[prof] = entry

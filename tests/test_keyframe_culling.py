@@ -128,8 +128,8 @@ def test_culling_off_culls_nothing(xyz_head):
 
 
 def test_the_ba_window_takes_only_keyframes_that_share_enough_points():
-    """ORB-SLAM2's covisibility edge (15 shared landmarks) decides who is optimised beside the newest keyframe:
-    a keyframe sharing a handful of points would rest its free pose on them."""
+    """With ORB-SLAM2's covisibility edge (15 shared landmarks), only neighbours are optimised beside the
+    newest keyframe: a keyframe sharing a handful of points would rest its free pose on them."""
     from advslam.slam.ba import build_problem
 
     smap = Map()
@@ -143,7 +143,7 @@ def test_the_ba_window_takes_only_keyframes_that_share_enough_points():
     for kf in kfs:
         kf.uv[:] = rng.uniform(0, 400, size=kf.uv.shape)
     camera = SimpleNamespace(fx=500.0, fy=500.0, cx=320.0, cy=240.0)
-    p = build_problem(smap, camera, window=10)
+    p = build_problem(smap, camera, window=10, min_covisible=15)
     free = set(p.kf_ids[p.n_fixed:].tolist())
     assert free == {1, 2, 3} and 0 in p.kf_ids[:p.n_fixed]  # keyframe 0 takes part, held
     p = build_problem(smap, camera, window=10, min_covisible=31)  # nobody qualifies: the best one joins

@@ -153,7 +153,8 @@ class _RecordingLoop:
 def test_loop_hook_is_called_per_keyframe_and_its_correction_applied(kidnapped):
     base, frames, _ = kidnapped
     loop = _RecordingLoop()
-    slam = Slam(base.camera, SlamConfig(features="orb", use_ba=False), loop=loop)
+    # no culling: the closer asks for keyframe 1, and a closer without protected() cannot keep it
+    slam = Slam(base.camera, SlamConfig(features="orb", use_ba=False, cull_keyframes=False), loop=loop)
     for f in frames[:15]:
         slam.process(f)
     res = slam.result()

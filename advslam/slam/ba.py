@@ -80,15 +80,15 @@ class BASolution:
 
 def build_problem(smap, camera, window: int = 10, sigma_px: float = 1.0, huber_k: float = 1.345,
                   max_iterations: int = 10, min_obs: int = 2, max_landmarks: int = 500,
-                  whole_map: bool = False, min_covisible: int = 15) -> BAProblem | None:
+                  whole_map: bool = False, min_covisible: int = 1) -> BAProblem | None:
     """The newest keyframe of ``smap``, its ``window - 1`` most covisible keyframes and their landmarks, plus
     up to ``window`` held keyframes that also observe them; None when too few to adjust. ``whole_map``:
     every keyframe (a global BA: only the first is held).
 
-    A covisible keyframe is one sharing at least ``min_covisible`` landmarks with the newest (ORB-SLAM2's
-    covisibility-graph edge, 15), or the one sharing most when none does. A keyframe sharing a handful is
-    no neighbour to optimise: its pose, free in the window, rests on those few points (measured: with
-    keyframe culling thinning the map, such a keyframe turned 45 deg in one BA on fr1_rpy).
+    A window keyframe shares at least ``min_covisible`` landmarks with the newest (:meth:`Map.neighbours`;
+    ORB-SLAM2's covisibility edge is 15), or is the one sharing most when none does. A keyframe sharing a
+    handful rests its free pose on those few points: with keyframe culling over every covisible keyframe
+    (not only 15-point neighbours, as now) one turned 45 deg in a BA on fr1_rpy.
 
     At most ``max_landmarks`` landmarks take part, those seen by most window keyframes first: a few hundred
     well-observed points fix the poses as well as thousands do, at a fraction of the cost.
@@ -97,9 +97,7 @@ def build_problem(smap, camera, window: int = 10, sigma_px: float = 1.0, huber_k
     if whole_map:
         local = list(smap.keyframes)
     else:
-        covis = smap.covisible(newest)
-        strong = {k: n for k, n in covis.items() if n >= min_covisible}
-        covis = strong or dict(sorted(covis.items(), key=lambda kv: (-kv[1], -kv[0]))[:1])
+        covis = smap.neighbours(newest, min_covisible)
         local = [newest] + [smap.keyframe(k) for k in sorted(covis, key=lambda k: (-covis[k], -k))[: window - 1]]
     if len(local) < 2:
         return None

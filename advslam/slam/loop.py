@@ -232,6 +232,10 @@ class LoopCloser:
         self._order: list[int] = []  # keyframe ids in insertion order
         self._groups: list[tuple[frozenset[int], int]] = []  # previous query's candidate groups, consistency
         self._n_inserted = 0  # keyframes ever inserted (culled ones included: the gap counts keyframe ids)
+        #: keyframe id -> (m, deg) travelled from the first keyframe, summed at insertion over every keyframe
+        #: inserted, so that keyframe culling does not shorten the path a loop's drift is measured against
+        self._travel: dict[int, tuple[float, float]] = {}
+        self._last: tuple[np.ndarray, float, float] | None = None  # the last inserted pose, (m, deg) there
         self._last_loop_at = -1  # insertion count at the last accepted loop
         self._min_score = float("nan")  # the last query's acceptance floor
         self.loops: list[tuple[int, int, np.ndarray]] = []  # accepted loop edges (match, query, T_match_query)
@@ -242,7 +246,20 @@ class LoopCloser:
         self._pending: tuple | None = None  # (ClosePlan, ba.Ticket): a loop whose pose graph the worker solves
 
     # ------------------------------------------------------------------ database
-    def _insert(self, kf_id: int, bow: BowVector) -> None:
+    def _travelled(self, kf) -> tuple[float, float]:
+        """(m, deg) travelled from the first keyframe to ``kf``, through every keyframe inserted before it."""
+        if int(kf.id) in self._travel:
+            return self._travel[int(kf.id)]
+        if self._last is None:
+            return 0.0, 0.0
+        T, m, deg = self._last
+        dt, dr = pose_delta(T, kf.T_wc)
+        return m + dt, deg + dr
+
+    def _insert(self, kf, bow: BowVector) -> None:
+        kf_id = int(kf.id)
+        self._travel[kf_id] = self._travelled(kf)
+        self._last = (kf.T_wc.copy(), *self._travel[kf_id])
         self.bows[kf_id] = bow
         for w in bow.words:
             self._inverted.setdefault(int(w), []).append(kf_id)
@@ -278,7 +295,7 @@ class LoopCloser:
         self._check(kf)
         bow = self.vocab.bow(kf.features.descriptors)
         cands = self.detect(kf, smap, bow)
-        self._insert(int(kf.id), bow)
+        self._insert(kf, bow)
         best = None
         for c in cands:
             drift_refusals = self.stats.rejected_drift
@@ -300,7 +317,7 @@ class LoopCloser:
             # (``min_gap`` would refuse one so soon after a loop anyway); the keyframe still enters the
             # database.
             self._check(kf)
-            self._insert(int(kf.id), self.vocab.bow(kf.features.descriptors))
+            self._insert(kf, self.vocab.bow(kf.features.descriptors))
             return corr.to_hook()
         cand = self.add(kf, smap)
         if cand is None:
@@ -359,7 +376,8 @@ class LoopCloser:
             self._groups = []
             return []
         min_score = min(l1_score(bow, self.bows[k]) for k in known)
-        excluded = set(connected) | set(self._order[-self.recent:]) | {int(kf.id)}
+        # the last ``recent`` keyframe ids (not the last ``recent`` left in the database: culling thins those)
+        excluded = set(connected) | {k for k in self._order if k > kf.id - self.recent} | {int(kf.id)}
         common: dict[int, int] = {}
         for w in bow.words:
             for k in self._inverted.get(int(w), ()):
@@ -488,14 +506,14 @@ class LoopCloser:
 
     def _plausible_drift(self, smap, kf, old, T_wc: np.ndarray) -> bool:
         """Whether the loop's correction of ``kf`` is drift odometry could have accumulated since ``old``:
-        at most ``max_drift_ratio`` of the translation and rotation travelled along the keyframes between them
+        at most ``max_drift_ratio`` of the translation and rotation travelled between them (summed over every
+        keyframe inserted in between, culled ones too, at the poses they were inserted with)
         (plus ``max_drift_m`` / ``max_drift_deg``). Perfectly repeated textures (a tiled wall) verify
         geometrically at a shift of one period; no appearance or 3D test can tell, only this can."""
         if self.max_drift_ratio is None:
             return True
-        chain = [k for k in sorted(smap.keyframes, key=lambda k: k.id) if old.id <= k.id <= kf.id]
-        steps = [pose_delta(a.T_wc, b.T_wc) for a, b in zip(chain, chain[1:])]
-        path_m, path_deg = sum(t for t, _ in steps), sum(r for _, r in steps)
+        (m1, deg1), (m0, deg0) = self._travelled(kf), self._travelled(old)
+        path_m, path_deg = m1 - m0, deg1 - deg0
         dt, dr = pose_delta(kf.T_wc, T_wc)
         ok = (dt <= self.max_drift_m + self.max_drift_ratio * path_m
               and dr <= self.max_drift_deg + self.max_drift_ratio * path_deg)

@@ -47,8 +47,10 @@ class LoopCloser(Protocol):
 def apply_correction(smap, corr: LoopCorrection) -> int:
     """Write ``corr`` into ``smap``; returns how many keyframes moved. Non-keyframe poses follow their keyframes
     by themselves (they are stored relative to them)."""
-    old = {kid: smap.keyframe(kid).T_wc.copy() for kid in corr.keyframe_poses}
-    for kid, T in corr.keyframe_poses.items():
+    # A closer may name a keyframe culled since it planned the correction: that one has nothing left to move.
+    poses = {kid: T for kid, T in corr.keyframe_poses.items() if kid in smap}
+    old = {kid: smap.keyframe(kid).T_wc.copy() for kid in poses}
+    for kid, T in poses.items():
         smap.keyframe(kid).T_wc = np.asarray(T, dtype=float).copy()
     for lm in smap.landmarks.values():
         if lm.id in corr.landmark_positions:
@@ -56,13 +58,15 @@ def apply_correction(smap, corr: LoopCorrection) -> int:
             continue
         owner = min(lm.observations) if lm.observations else None
         if owner in old:
-            M = np.asarray(corr.keyframe_poses[owner], dtype=float) @ np.linalg.inv(old[owner])
+            M = np.asarray(poses[owner], dtype=float) @ np.linalg.inv(old[owner])
             lm.position = M[:3, :3] @ lm.position + M[:3, 3]
     for keep, drop in corr.merges:
         smap.merge_landmarks(keep, drop)
     for lid, kid, kp in corr.observations:
+        if kid not in smap:
+            continue
         kf = smap.keyframe(kid)
         if lid in smap.landmarks and kf.landmark_ids[kp] < 0:
             smap.observe(lid, kf, kp)
     smap.version += 1
-    return len(corr.keyframe_poses)
+    return len(poses)

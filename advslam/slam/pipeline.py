@@ -122,6 +122,11 @@ class SlamConfig:
     ba_window: int = 10
     ba_iterations: int = 5
     ba_max_landmarks: int = 500
+    #: a keyframe joins the BA window when it shares this many landmarks with the newest; 1 (the default)
+    #: takes the most covisible ones whatever they share. ORB-SLAM2's covisibility edge, 15, measured mixed
+    #: (issue 10's closing notes): better for orb and xfeat/full on the fr1_rpy head, worse for
+    #: xfeat/orbslam2 there, and on the synthetic return-to-start sequence it lost frames 1 does not
+    ba_min_covisible: int = 1
     #: run BA in a worker process beside tracking; its result is applied ``ba_lag_frames`` frames later (or
     #: at the next keyframe, or at the end, whichever is first), so a run does not depend on the worker's
     #: speed. False: BA runs in line, at insertion.
@@ -611,7 +616,7 @@ class Slam:
 
             t = time.perf_counter()
             problem = build_problem(self.map, self.camera, window=c.ba_window, max_iterations=c.ba_iterations,
-                                    max_landmarks=c.ba_max_landmarks)
+                                    max_landmarks=c.ba_max_landmarks, min_covisible=c.ba_min_covisible)
             if problem is not None and self._ba is not None:
                 self._ba.submit(problem)
                 self._ba_frame = len(self.records)
@@ -624,7 +629,8 @@ class Slam:
         return kf
 
     def _cull_keyframes(self, kf: Keyframe) -> int:
-        """ORB-SLAM2's keyframe culling over the new keyframe's covisible keyframes, most covisible first and
+        """ORB-SLAM2's keyframe culling over the new keyframe's covisibility neighbours (:meth:`Map.neighbours`:
+        sharing 15 landmarks; one sharing a couple across a revisit is not tested), most covisible first and
         one after another (a culled keyframe's observations no longer count for the next): a redundant one
         (:meth:`Map.redundant_keyframe`) leaves the map and the loop closer's database. Keyframe 0 (the world)
         and the keyframes of a loop (its edges, or one in flight) stay, as in ORB-SLAM2. The frames that
@@ -635,7 +641,7 @@ class Slam:
         loop correction moves it with the far end of the loop, and the re-parented frames would jump with it
         (measured: fr1_rpy head, xfeat/orbslam2, frames 4-10 moved 0.24 m against frames 1-3)."""
         c = self.config
-        covis = self.map.covisible(kf)
+        covis = self.map.neighbours(kf)
         keep = {0, kf.id} | set(getattr(self.loop, "protected", lambda: ())())
         culled = 0
         for kid in sorted(covis, key=lambda k: (-covis[k], -k)):
