@@ -645,15 +645,17 @@ class Slam:
         keep = {0, kf.id} | set(getattr(self.loop, "protected", lambda: ())())
         culled = 0
         for kid in sorted(covis, key=lambda k: (-covis[k], -k)):
-            if kid in keep or kid not in self.map:
+            if kid in keep:
                 continue
             old = self.map.keyframe(kid)
             if not self.map.redundant_keyframe(old, c.cull_kf_max_depth, ratio=c.cull_kf_ratio):
                 continue
             near = {k: n for k, n in self.map.covisible(old).items() if k < kid}
             self.map.remove_keyframe(kid)
-            earlier = [k.id for k in self.map.keyframes if k.id < kid]  # keyframe 0 is never culled
-            parent = max((k for k in near if k in self.map), key=lambda k: (near[k], k), default=earlier[-1])
+            if near:
+                parent = max(near, key=lambda k: (near[k], k))
+            else:  # keyframe 0 is never culled, so an earlier keyframe exists
+                parent = max(k.id for k in self.map.keyframes if k.id < kid)
             self._reparent(old, self.map.keyframe(parent))
             if hasattr(self.loop, "remove"):
                 self.loop.remove(kid)
