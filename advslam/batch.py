@@ -62,6 +62,11 @@ NO_WORKERS_WARN_S = 10.0
 NO_WORKERS_TIMEOUT_S = 600.0
 #: How often the batch looks at the cluster while no job finishes (seconds).
 POLL_S = 1.0
+#: distributed.deploy.lost-worker-timeout on the batch's own LocalCluster (seconds). Its nannies restart a
+#: dead worker; the cluster's own timer (15 s by default) closes a nanny when no worker of its name is
+#: registered that long after *a* death, and the timer of a first death fires while the worker that replaced
+#: it has died too and the next one is starting: the nanny closes, killing the job its new worker then runs.
+LOST_WORKER_TIMEOUT_S = 86400.0
 
 
 @dataclass
@@ -369,10 +374,15 @@ def run_jobs(jobs: list[Job], out: str | Path, *, scheduler: str | None = None, 
     from dask.distributed import LocalCluster, wait
 
     cluster = None
+    cluster_config = contextlib.ExitStack()  # Dask settings of our own cluster, for its lifetime
     # A local cluster shares this machine's cores among its workers; a remote one's workers are sized by
     # whoever started them (`dask worker --nworkers`, and OMP_NUM_THREADS in their environment).
     threads = None if scheduler is not None else max(1, len(os.sched_getaffinity(0)) // max(1, int(workers)))
     if scheduler is None:
+        import dask
+
+        cluster_config.enter_context(dask.config.set(
+            {"distributed.deploy.lost-worker-timeout": f"{LOST_WORKER_TIMEOUT_S:g}s"}))
         # One thread per process: the notebooks run torch and a Jupyter kernel, not GIL-free numpy.
         cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
                                dashboard_address=None)
@@ -382,6 +392,7 @@ def run_jobs(jobs: list[Job], out: str | Path, *, scheduler: str | None = None, 
     except BaseException:
         if cluster is not None:
             cluster.close()
+        cluster_config.close()
         raise
     finished = False
     bar = tqdm(total=len(jobs), desc="notebooks", unit="job", disable=not progress)
@@ -423,6 +434,9 @@ def run_jobs(jobs: list[Job], out: str | Path, *, scheduler: str | None = None, 
             if slots:
                 no_workers_since, warned = None, False
                 continue
+            if cluster is not None and len(cluster.workers) < len(cluster.worker_spec):
+                # A nanny closed for good (see LOST_WORKER_TIMEOUT_S): our own cluster must not run dry.
+                cluster.scale(int(workers))
             now = time.monotonic()
             no_workers_since = no_workers_since or now
             idle = now - no_workers_since
@@ -448,6 +462,7 @@ def run_jobs(jobs: list[Job], out: str | Path, *, scheduler: str | None = None, 
         client.close()
         if cluster is not None:
             cluster.close()
+        cluster_config.close()
         if finished or cluster is not None:  # nothing runs any more: what is left is stale
             _clean_partials(out)
 

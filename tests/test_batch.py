@@ -12,6 +12,7 @@ import pandas as pd
 import pytest
 import yaml
 
+from advslam import batch
 from advslam.batch import collect_results, finished_key, load_config, run_batch
 from advslam.errors import ConfigError
 
@@ -204,6 +205,20 @@ def _free_port() -> int:
         return sock.getsockname()[1]
 
 
+def test_a_local_cluster_whose_nanny_gave_up_gets_its_worker_back(tmp_path: Path, nb_dir: Path,
+                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """The LocalCluster closes a nanny whose worker is not back within lost-worker-timeout (the batch sets
+    it long: see LOST_WORKER_TIMEOUT_S); at 0 s it closes it at the first death, every time."""
+    monkeypatch.setattr(batch, "LOST_WORKER_TIMEOUT_S", 0.0)
+    once = tmp_path / "once.flag"
+    once.write_text("once")
+    out = tmp_path / "out"
+    params = _params(tmp_path, {"notebooks": str(nb_dir), "jobs": [
+        {"notebook": "fake", "name": "flaky", "parameters": {"value": 5, "kill_worker_if": str(once)}}]})
+    res = run_batch(params, out, workers=1, progress=False, no_workers_timeout=120)
+    assert [(r.name, r.status, r.retries) for r in res] == [("flaky", "done", 1)]
+
+
 def test_killed_workers_fail_their_job_and_the_batch_goes_on(tmp_path: Path, nb_dir: Path) -> None:
     import dask
     import distributed  # noqa: F401 - loads its config defaults, which dask.config.set would otherwise drop on exit
@@ -249,8 +264,6 @@ def test_no_workers_warns_then_gives_up(tmp_path: Path, nb_dir: Path, monkeypatc
     import logging
 
     from dask.distributed import LocalCluster
-
-    import advslam.batch as batch
 
     monkeypatch.setattr(batch, "NO_WORKERS_WARN_S", 0.0)
     params = _params(tmp_path, {"notebooks": str(nb_dir), "jobs": [{"notebook": "fake"}]})

@@ -3,6 +3,11 @@
 Started at the PnP pose it needs only a few Gauss-Newton steps, so it runs on an undistorted, downscaled image
 (one ``cv2.remap`` does both) with few pyramid levels: the default (half resolution, 2 levels) costs ~20 ms
 on 2 cores where full resolution with Open3D's default pyramid costs ~0.4 s.
+
+The image pyramid is ours (OpenCV), and Open3D runs one level at a time, coarse to fine: Open3D 0.20's
+``Image.pyrdown`` leaves some border pixels of a float image to whatever its buffer held (about 100 of a
+160x120 level differ between calls), which made the photometric term, and so whole runs, differ between
+processes.
 """
 
 from __future__ import annotations
@@ -41,17 +46,26 @@ class RgbdOdometry:
         self.camera = camera
         self.iterations = tuple(int(i) for i in iterations)  # finest level first (Open3D's order)
         self.min_fitness = min_fitness
-        w, h = int(round(camera.width * scale)), int(round(camera.height * scale))
-        sx, sy = w / camera.width, h / camera.height
-        # Pixel centres: x' = (x + 0.5) * s - 0.5.
-        self.K = np.array([[camera.fx * sx, 0, (camera.cx + 0.5) * sx - 0.5],
-                           [0, camera.fy * sy, (camera.cy + 0.5) * sy - 0.5], [0, 0, 1.0]])
-        self.map1, self.map2 = cv2.initUndistortRectifyMap(camera.K, camera.dist_coeffs, None, self.K, (w, h),
-                                                           cv2.CV_16SC2)
-        self._K_t = o3c.Tensor(self.K, o3c.float64)
-        self._criteria = [self.OD.OdometryConvergenceCriteria(i) for i in self.iterations]
+        # Level 0 is the downscaled, undistorted image; each next level halves it (cv2.pyrDown's Gaussian
+        # pyramid for the intensity, nearest depth, which never blends across a depth edge). Pixel centres:
+        # x' = (x + 0.5) * s - 0.5, at every level.
+        self.levels = []
+        for lvl in range(len(self.iterations)):
+            s_l = scale / 2 ** lvl
+            if lvl == 0:
+                w, h = int(round(camera.width * s_l)), int(round(camera.height * s_l))
+            else:
+                w, h = (self.levels[-1]["size"][0] + 1) // 2, (self.levels[-1]["size"][1] + 1) // 2
+            sx, sy = w / camera.width, h / camera.height
+            K = np.array([[camera.fx * sx, 0, (camera.cx + 0.5) * sx - 0.5],
+                          [0, camera.fy * sy, (camera.cy + 0.5) * sy - 0.5], [0, 0, 1.0]])
+            maps = cv2.initUndistortRectifyMap(camera.K, camera.dist_coeffs, None, K, (w, h), cv2.CV_16SC2)
+            self.levels.append({"size": (w, h), "K": K, "maps": maps, "K_t": o3c.Tensor(K, o3c.float64),
+                                "criteria": [self.OD.OdometryConvergenceCriteria(self.iterations[lvl])]})
+        self.K = self.levels[0]["K"]
+        self.map1, self.map2 = self.levels[0]["maps"]
         self._params = self.OD.OdometryLossParams(depth_outlier_trunc, depth_huber_delta, intensity_huber_delta)
-        self.size = (w, h)
+        self.size = self.levels[0]["size"]
         self.scale = scale
         #: Open3D threads for a refinement; 1 makes it bit-reproducible (its parallel reductions sum in
         #: whatever order the threads finish, which moves a pose by ~1e-6 m run to run). None: Open3D's default.
@@ -62,36 +76,44 @@ class RgbdOdometry:
         """Iteration budget of one refinement (a deterministic work count)."""
         return int(sum(self.iterations))
 
-    def prepare(self, rgb: np.ndarray, depth: np.ndarray):
-        """The undistorted, downscaled Open3D RGBD image of a frame."""
+    def prepare(self, rgb: np.ndarray, depth: np.ndarray) -> list:
+        """A frame's pyramid of undistorted, downscaled Open3D RGBD images, finest first."""
         gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
         if self.scale < 1.0:
             # Pre-blur so the remap's bilinear sampling does not alias when it downsamples.
             gray = cv2.GaussianBlur(gray, (3, 3), 0)
         g = cv2.remap(gray, self.map1, self.map2, cv2.INTER_LINEAR).astype(np.float32) * np.float32(1 / 255)
-        d = cv2.remap(depth, self.map1, self.map2, cv2.INTER_NEAREST)
-        d[(d < DEPTH_MIN) | (d > DEPTH_MAX)] = 0.0
-        # Open3D's hybrid term wants a 3-channel float colour image (it converts to intensity itself).
-        g3 = np.ascontiguousarray(np.repeat(g[..., None], 3, axis=2))
         Image = self._o3d.t.geometry.Image
-        return self._o3d.t.geometry.RGBDImage(Image(self._o3c.Tensor(g3)),
-                                              Image(self._o3c.Tensor(np.ascontiguousarray(d))))
+        pyramid = []
+        for lvl, level in enumerate(self.levels):
+            if lvl:
+                g = cv2.pyrDown(g, dstsize=level["size"])
+            d = cv2.remap(depth, *level["maps"], cv2.INTER_NEAREST)
+            d[(d < DEPTH_MIN) | (d > DEPTH_MAX)] = 0.0
+            # Open3D's hybrid term wants a 3-channel float colour image (it converts to intensity itself).
+            g3 = np.ascontiguousarray(np.repeat(g[..., None], 3, axis=2))
+            pyramid.append(self._o3d.t.geometry.RGBDImage(Image(self._o3c.Tensor(g3)),
+                                                          Image(self._o3c.Tensor(np.ascontiguousarray(d)))))
+        return pyramid
 
-    def refine(self, source, target, init_T_target_source: np.ndarray) -> OdometryResult:
+    def refine(self, source: list, target: list, init_T_target_source: np.ndarray) -> OdometryResult:
         utility = self._o3d.utility
         before = utility.get_max_threads()
         if self.threads is not None:
             utility.set_max_threads(self.threads)
+        T = self._o3c.Tensor(np.asarray(init_T_target_source, np.float64))
         try:
-            r = self.OD.rgbd_odometry_multi_scale(
-                source, target, self._K_t, self._o3c.Tensor(np.asarray(init_T_target_source, np.float64)),
-                1.0, DEPTH_MAX, self._criteria, self.OD.Method.Hybrid, self._params)
+            for lvl in reversed(range(len(self.levels))):  # coarse to fine, as Open3D's own multi-scale loop
+                level = self.levels[lvl]
+                r = self.OD.rgbd_odometry_multi_scale(source[lvl], target[lvl], level["K_t"], T, 1.0, DEPTH_MAX,
+                                                      level["criteria"], self.OD.Method.Hybrid, self._params)
+                T = r.transformation
         except RuntimeError as exc:  # Open3D raises when no pixel has a valid correspondence
             logger.debug("odometry failed: %s", exc)
             return OdometryResult(False, np.asarray(init_T_target_source), 0.0, float("inf"))
         finally:
             if self.threads is not None:
                 utility.set_max_threads(before)
-        T = r.transformation.numpy().astype(np.float64)
+        T = T.numpy().astype(np.float64)
         ok = bool(np.all(np.isfinite(T))) and r.fitness >= self.min_fitness
         return OdometryResult(ok, T, float(r.fitness), float(r.inlier_rmse))
