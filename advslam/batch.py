@@ -374,25 +374,28 @@ def run_jobs(jobs: list[Job], out: str | Path, *, scheduler: str | None = None, 
     from dask.distributed import LocalCluster, wait
 
     cluster = None
-    cluster_config = contextlib.ExitStack()  # Dask settings of our own cluster, for its lifetime
+    own = contextlib.ExitStack()  # our own cluster and its Dask settings: closed last in, first out
     # A local cluster shares this machine's cores among its workers; a remote one's workers are sized by
     # whoever started them (`dask worker --nworkers`, and OMP_NUM_THREADS in their environment).
     threads = None if scheduler is not None else max(1, len(os.sched_getaffinity(0)) // max(1, int(workers)))
     if scheduler is None:
         import dask
 
-        cluster_config.enter_context(dask.config.set(
+        own.enter_context(dask.config.set(
             {"distributed.deploy.lost-worker-timeout": f"{LOST_WORKER_TIMEOUT_S:g}s"}))
-        # One thread per process: the notebooks run torch and a Jupyter kernel, not GIL-free numpy.
-        cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
-                               dashboard_address=None)
+        try:
+            # One thread per process: the notebooks run torch and a Jupyter kernel, not GIL-free numpy.
+            cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
+                                   dashboard_address=None)
+        except BaseException:
+            own.close()
+            raise
+        own.callback(cluster.close)
     address = scheduler or cluster.scheduler_address
     try:
         client = _connect(scheduler or cluster, connect_timeout, address)
     except BaseException:
-        if cluster is not None:
-            cluster.close()
-        cluster_config.close()
+        own.close()
         raise
     finished = False
     bar = tqdm(total=len(jobs), desc="notebooks", unit="job", disable=not progress)
@@ -429,14 +432,14 @@ def run_jobs(jobs: list[Job], out: str | Path, *, scheduler: str | None = None, 
                 except Exception as exc:  # KilledWorker, a lost scheduler: the job's result, not the batch's end
                     res = _lost_job(futures[fut], out, exc)
                 done(res)
+            if cluster is not None and len(cluster.workers) < len(cluster.worker_spec):
+                # A nanny closed for good (see LOST_WORKER_TIMEOUT_S): our own cluster must not run dry.
+                cluster.scale(int(workers))
             if ready or not (queue or pending):
                 continue
             if slots:
                 no_workers_since, warned = None, False
                 continue
-            if cluster is not None and len(cluster.workers) < len(cluster.worker_spec):
-                # A nanny closed for good (see LOST_WORKER_TIMEOUT_S): our own cluster must not run dry.
-                cluster.scale(int(workers))
             now = time.monotonic()
             no_workers_since = no_workers_since or now
             idle = now - no_workers_since
@@ -459,10 +462,10 @@ def run_jobs(jobs: list[Job], out: str | Path, *, scheduler: str | None = None, 
         return results
     finally:
         bar.close()
-        client.close()
-        if cluster is not None:
-            cluster.close()
-        cluster_config.close()
+        try:
+            client.close()
+        finally:
+            own.close()
         if finished or cluster is not None:  # nothing runs any more: what is left is stale
             _clean_partials(out)
 

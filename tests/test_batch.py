@@ -215,8 +215,14 @@ def test_a_local_cluster_whose_nanny_gave_up_gets_its_worker_back(tmp_path: Path
     out = tmp_path / "out"
     params = _params(tmp_path, {"notebooks": str(nb_dir), "jobs": [
         {"notebook": "fake", "name": "flaky", "parameters": {"value": 5, "kill_worker_if": str(once)}}]})
+    from dask.distributed import LocalCluster
+
+    scaled = []
+    monkeypatch.setattr(LocalCluster, "scale", lambda self, n=0, *a, orig=LocalCluster.scale, **k:
+                        (scaled.append(n), orig(self, n, *a, **k))[1])
     res = run_batch(params, out, workers=1, progress=False, no_workers_timeout=120)
     assert [(r.name, r.status, r.retries) for r in res] == [("flaky", "done", 1)]
+    assert 1 in scaled  # the batch started the closed nanny's worker again (closing scales to 0)
 
 
 def test_killed_workers_fail_their_job_and_the_batch_goes_on(tmp_path: Path, nb_dir: Path) -> None:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from advslam.data.camera import Camera
+from advslam.errors import SlamError
 from advslam.slam.geometry import pose_delta
 from advslam.slam.odometry import RgbdOdometry
 
@@ -27,8 +29,8 @@ def pair():
 def test_the_result_does_not_depend_on_what_the_heap_held(pair):
     """Open3D 0.20's Image.pyrdown leaves border pixels of a float image to whatever its buffer held, so a
     refinement on its own pyramid moved by up to 4e-5 m with the garbage freed before it; ours must not."""
-    (src, tgt), camera = pair, pair[1]
-    (rgb_s, z_s, _), (rgb_t, z_t, _) = src[1], src[0]
+    frames, camera = pair
+    (rgb_t, z_t, _), (rgb_s, z_s, _) = frames
     odo = RgbdOdometry(camera, threads=1)
     rng = np.random.default_rng(0)
     results = []
@@ -51,3 +53,29 @@ def test_the_pyramid_halves_each_level_and_recovers_a_known_motion(pair):
     truth = np.linalg.inv(T_t) @ T_s  # source camera into the target camera
     dt, dr = pose_delta(truth, r.T_target_source)
     assert r.ok and dt < 0.003 and dr < 0.2, (dt, dr)  # 2 cm of motion from an identity start
+
+
+@pytest.mark.parametrize("axis", [0, 1])
+def test_every_level_puts_intensity_and_depth_on_one_grid(axis):
+    """Intensity and depth the same ramp along x (or y): at every level the pyramid's intensity and the depth
+    sampled through that level's intrinsics must agree, with no offset between them (pixel-centre intrinsics
+    on cv2.pyrDown's grid, which keeps the even pixels, put them a quarter pixel apart at level 1)."""
+    W, H = 640, 480
+    cam = Camera("ramp", fx=500.0, fy=500.0, cx=319.5, cy=239.5, width=W, height=H)
+    coord = np.mgrid[0:H, 0:W][1 - axis].astype(np.float64)  # the full-resolution pixel's x (or y)
+    ramp = np.round(coord / coord.max() * 255) / 255
+    rgb = np.repeat((ramp * 255).astype(np.uint8)[..., None], 3, axis=2)
+    depth = (1.0 + ramp).astype(np.float32)  # depth 1..2 m, on the intensity's ramp
+    odo = RgbdOdometry(cam, scale=0.5, iterations=(1, 1, 1), threads=1)
+    for level, im in zip(odo.levels, odo.prepare(rgb, depth)):
+        g = im.color.as_tensor().numpy()[8:-8, 8:-8, 0].astype(np.float64)  # away from the blur's border
+        d = im.depth.as_tensor().numpy()[8:-8, 8:-8, 0].astype(np.float64) - 1.0
+        step = 1.0 / (level["size"][axis] - 1)  # the ramp's rise over one pixel of this level
+        assert abs(np.mean(g - d)) < 0.1 * step, (level["size"], np.mean(g - d) / step)
+
+
+def test_bad_settings_are_refused():
+    cam = Camera("test", fx=500.0, fy=500.0, cx=319.5, cy=239.5, width=640, height=480)
+    for kw in ({"iterations": ()}, {"iterations": (6, 0)}, {"scale": 0.0}, {"scale": 1.5}):
+        with pytest.raises(SlamError, match="dense odometry"):
+            RgbdOdometry(cam, **kw)

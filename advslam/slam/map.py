@@ -30,7 +30,7 @@ class Keyframe:
     uv: np.ndarray  #: (N, 2) undistorted keypoints
     z: np.ndarray  #: (N,) depth at each keypoint, 0 = none
     landmark_ids: np.ndarray  #: (N,) landmark of each keypoint, -1 = none
-    odo_image: object = None  #: the odometry's prepared RGBD image
+    odo_image: object = None  #: the odometry's prepared RGBD pyramid (finest level first)
     #: landmarks of this keyframe the first frame tracked against it matched (the keyframe-decision baseline)
     baseline_tracked: int | None = None
 

@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from advslam.data.camera import Camera
+from advslam.errors import SlamError
 from advslam.slam.geometry import DEPTH_MAX, DEPTH_MIN
 
 logger = logging.getLogger(__name__)
@@ -46,19 +47,21 @@ class RgbdOdometry:
         self.camera = camera
         self.iterations = tuple(int(i) for i in iterations)  # finest level first (Open3D's order)
         self.min_fitness = min_fitness
-        # Level 0 is the downscaled, undistorted image; each next level halves it (cv2.pyrDown's Gaussian
-        # pyramid for the intensity, nearest depth, which never blends across a depth edge). Pixel centres:
-        # x' = (x + 0.5) * s - 0.5, at every level.
+        if not self.iterations or min(self.iterations) < 1 or not 0 < scale <= 1:
+            raise SlamError(f"dense odometry: iterations {iterations} and scale {scale}: give one iteration "
+                            "count >= 1 per pyramid level (finest first) and a scale in (0, 1]")
+        # Level 0 is the downscaled, undistorted image; each next level is cv2.pyrDown of the one before for
+        # the intensity (Gaussian, then the even pixels: pixel x of level l+1 is pixel 2x of level l, so its
+        # intrinsics are K / 2), and the depth sampled (nearest: it never blends across a depth edge) on that
+        # same grid.
         self.levels = []
+        w, h = int(round(camera.width * scale)), int(round(camera.height * scale))
+        sx, sy = w / camera.width, h / camera.height  # pixel centres: x' = (x + 0.5) * s - 0.5
+        K = np.array([[camera.fx * sx, 0, (camera.cx + 0.5) * sx - 0.5],
+                      [0, camera.fy * sy, (camera.cy + 0.5) * sy - 0.5], [0, 0, 1.0]])
         for lvl in range(len(self.iterations)):
-            s_l = scale / 2 ** lvl
-            if lvl == 0:
-                w, h = int(round(camera.width * s_l)), int(round(camera.height * s_l))
-            else:
-                w, h = (self.levels[-1]["size"][0] + 1) // 2, (self.levels[-1]["size"][1] + 1) // 2
-            sx, sy = w / camera.width, h / camera.height
-            K = np.array([[camera.fx * sx, 0, (camera.cx + 0.5) * sx - 0.5],
-                          [0, camera.fy * sy, (camera.cy + 0.5) * sy - 0.5], [0, 0, 1.0]])
+            if lvl:
+                w, h, K = (w + 1) // 2, (h + 1) // 2, np.diag([0.5, 0.5, 1.0]) @ K
             maps = cv2.initUndistortRectifyMap(camera.K, camera.dist_coeffs, None, K, (w, h), cv2.CV_16SC2)
             self.levels.append({"size": (w, h), "K": K, "maps": maps, "K_t": o3c.Tensor(K, o3c.float64),
                                 "criteria": [self.OD.OdometryConvergenceCriteria(self.iterations[lvl])]})
