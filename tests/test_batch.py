@@ -217,9 +217,13 @@ def test_a_local_cluster_whose_nanny_gave_up_gets_its_worker_back(tmp_path: Path
         {"notebook": "fake", "name": "flaky", "parameters": {"value": 5, "kill_worker_if": str(once)}}]})
     from dask.distributed import LocalCluster
 
-    scaled = []
-    monkeypatch.setattr(LocalCluster, "scale", lambda self, n=0, *a, orig=LocalCluster.scale, **k:
-                        (scaled.append(n), orig(self, n, *a, **k))[1])
+    scaled, scale = [], LocalCluster.scale
+
+    def recording_scale(self, n=0, *args, **kwargs):
+        scaled.append(n)
+        return scale(self, n, *args, **kwargs)
+
+    monkeypatch.setattr(LocalCluster, "scale", recording_scale)
     res = run_batch(params, out, workers=1, progress=False, no_workers_timeout=120)
     assert [(r.name, r.status, r.retries) for r in res] == [("flaky", "done", 1)]
     assert 1 in scaled  # the batch started the closed nanny's worker again (closing scales to 0)

@@ -65,10 +65,7 @@ class RgbdOdometry:
             maps = cv2.initUndistortRectifyMap(camera.K, camera.dist_coeffs, None, K, (w, h), cv2.CV_16SC2)
             self.levels.append({"size": (w, h), "K": K, "maps": maps, "K_t": o3c.Tensor(K, o3c.float64),
                                 "criteria": [self.OD.OdometryConvergenceCriteria(self.iterations[lvl])]})
-        self.K = self.levels[0]["K"]
-        self.map1, self.map2 = self.levels[0]["maps"]
         self._params = self.OD.OdometryLossParams(depth_outlier_trunc, depth_huber_delta, intensity_huber_delta)
-        self.size = self.levels[0]["size"]
         self.scale = scale
         #: Open3D threads for a refinement; 1 makes it bit-reproducible (its parallel reductions sum in
         #: whatever order the threads finish, which moves a pose by ~1e-6 m run to run). None: Open3D's default.
@@ -85,7 +82,7 @@ class RgbdOdometry:
         if self.scale < 1.0:
             # Pre-blur so the remap's bilinear sampling does not alias when it downsamples.
             gray = cv2.GaussianBlur(gray, (3, 3), 0)
-        g = cv2.remap(gray, self.map1, self.map2, cv2.INTER_LINEAR).astype(np.float32) * np.float32(1 / 255)
+        g = cv2.remap(gray, *self.levels[0]["maps"], cv2.INTER_LINEAR).astype(np.float32) * np.float32(1 / 255)
         Image = self._o3d.t.geometry.Image
         pyramid = []
         for lvl, level in enumerate(self.levels):
