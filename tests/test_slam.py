@@ -150,6 +150,37 @@ def test_background_ba_solves_as_in_line(head):
     assert stats.n_keyframes == len(problem.kf_ids) and stats.n_outliers < 0.1 * len(problem.obs_lm)
 
 
+def test_landmarks_outside_the_ba_problem_ride_with_the_keyframe_that_created_them(head):
+    """BA optimises a capped subset of the window's landmarks; the rest keep their place in the camera frame of
+    their reference keyframe (the oldest observer), so a moved keyframe's own depth points move with it."""
+    from advslam.slam import ba
+
+    slam = Slam(head.camera, SlamConfig(features="orb", use_ba=False))
+    for f in head[:25]:
+        slam.process(f)
+    problem = ba.build_problem(slam.map, head.camera, max_landmarks=50)
+    shift = np.eye(4)
+    shift[:3, 3] = [0.05, -0.02, 0.01]
+    poses = problem.poses.copy()
+    poses[problem.n_fixed:] = shift @ poses[problem.n_fixed:]  # every free keyframe moved by 5 cm in the world
+    solution = ba.BASolution(poses=poses, points=problem.points.copy(), iterations=0, error_before=0.0,
+                             error_after=0.0, n_factors=0)
+    free = set(problem.kf_ids[problem.n_fixed:].tolist())
+    in_problem = set(problem.lm_ids.tolist())
+    before = {lid: lm.position.copy() for lid, lm in slam.map.landmarks.items()}
+    owner = {lid: min(lm.observations) for lid, lm in slam.map.landmarks.items()}
+    ba.apply(slam.map, head.camera, problem, solution, outlier_px=np.inf)
+    riders = [lid for lid in slam.map.landmarks if owner[lid] in free and lid not in in_problem]
+    stay = [lid for lid in slam.map.landmarks if owner[lid] not in free and lid not in in_problem]
+    assert riders and stay
+    for lid in riders:
+        np.testing.assert_allclose(slam.map.landmarks[lid].position, before[lid] + shift[:3, 3], atol=1e-12)
+    for lid in stay:
+        np.testing.assert_array_equal(slam.map.landmarks[lid].position, before[lid])
+    for lid, P in zip(problem.lm_ids, solution.points):  # the optimised ones take the solution
+        np.testing.assert_array_equal(slam.map.landmarks[int(lid)].position, P)
+
+
 def test_a_worker_that_dies_mid_job_raises_a_clear_error_instead_of_hanging():
     import os
 

@@ -49,17 +49,16 @@ def apply_correction(smap, corr: LoopCorrection) -> int:
     by themselves (they are stored relative to them)."""
     # A closer may name a keyframe culled since it planned the correction: that one has nothing left to move.
     poses = {kid: T for kid, T in corr.keyframe_poses.items() if kid in smap}
-    old = {kid: smap.keyframe(kid).T_wc.copy() for kid in poses}
+    motions = {}
     for kid, T in poses.items():
-        smap.keyframe(kid).T_wc = np.asarray(T, dtype=float).copy()
-    for lm in smap.landmarks.values():
-        if lm.id in corr.landmark_positions:
-            lm.position = np.asarray(corr.landmark_positions[lm.id], dtype=float).copy()
-            continue
-        owner = min(lm.observations) if lm.observations else None
-        if owner in old:
-            M = np.asarray(poses[owner], dtype=float) @ np.linalg.inv(old[owner])
-            lm.position = M[:3, :3] @ lm.position + M[:3, 3]
+        kf = smap.keyframe(kid)
+        T = np.asarray(T, dtype=float).copy()
+        motions[kid] = T @ np.linalg.inv(kf.T_wc)
+        kf.T_wc = T
+    smap.move_with_keyframes(motions, skip=corr.landmark_positions.keys())
+    for lid, P in corr.landmark_positions.items():
+        if lid in smap.landmarks:
+            smap.landmarks[lid].position = np.asarray(P, dtype=float).copy()
     for keep, drop in corr.merges:
         smap.merge_landmarks(keep, drop)
     for lid, kid, kp in corr.observations:

@@ -104,6 +104,18 @@ class Map:
                         for lid in kf.landmark_ids[kp])
         return redundant > ratio * len(kp)
 
+    def move_with_keyframes(self, motions: dict[int, np.ndarray], skip=frozenset()) -> None:
+        """Move each landmark (but those in ``skip``) rigidly with its reference keyframe, the oldest keyframe
+        still observing it (its creator until that is culled), by that keyframe's world motion in
+        ``motions`` (id -> 4x4 ``T_new @ inv(T_old)``): ORB-SLAM2 corrects map points with their reference
+        keyframe after a loop, and a keyframe's own depth points must follow it after any pose change."""
+        for lm in self.landmarks.values():
+            if lm.id in skip or not lm.observations:
+                continue
+            M = motions.get(min(lm.observations))
+            if M is not None:
+                lm.position = M[:3, :3] @ lm.position + M[:3, 3]
+
     def add_landmark(self, position: np.ndarray, descriptor: np.ndarray, kf: Keyframe, kp: int) -> int:
         lid = self._next_landmark
         self._next_landmark += 1

@@ -121,7 +121,11 @@ class SlamConfig:
     local_keyframes: int = 10
     ba_window: int = 10
     ba_iterations: int = 5
-    ba_max_landmarks: int = 500
+    #: landmarks per windowed BA (ORB-SLAM2 takes every point of the local keyframes; the cap bounds the
+    #: worker's time). Each window keyframe gets a fair share, so at 500 over 15 keyframes the newest had ~33
+    #: against tracking's ~200 inliers, and BA moved it by centimetres (measured, three seeds on the fr1_rpy
+    #: head: orb 0.040-0.043 -> 0.038-0.042 m; the synthetic return-to-start sequence drifts 0.0103 -> 0.0074)
+    ba_max_landmarks: int = 1000
     #: a keyframe joins the BA window when it shares this many landmarks with the newest; 1 (the default)
     #: takes the most covisible ones whatever they share. ORB-SLAM2's covisibility edge, 15, measured mixed
     #: (issue 10's closing notes): better for orb and xfeat/full on the fr1_rpy head, worse for
@@ -300,7 +304,13 @@ class Slam:
 
     def _set_velocity(self, rec: FrameRecord) -> None:
         """The motion since the previous record as tracked, per second (rotation vector, translation): TUM's
-        frame intervals vary by +-20 %, which at fr1_rpy's 3 deg a frame is a degree of prediction error."""
+        frame intervals vary by +-20 %, which at fr1_rpy's 3 deg a frame is a degree of prediction error.
+
+        The rate is frozen here, as ORB-SLAM2's ``mVelocity`` is at the end of a frame, while the prediction
+        starts from the last frame's pose as it is when the next frame comes (:meth:`_motion_model`, its
+        ``UpdateLastFrame``). Re-reading the rate after a BA landed would count the BA's correction of the
+        newest keyframe as motion and extrapolate it (measured, xfeat on the fr1_rpy head, three seeds: ATE
+        0.027-0.028 -> 0.037-0.040 m, and frames LOST as implausible)."""
         prev = self.records[-2] if len(self.records) >= 2 else None
         self._velocity = None
         self._rate = None
