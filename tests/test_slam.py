@@ -150,7 +150,7 @@ def test_background_ba_solves_as_in_line(head):
     assert stats.n_keyframes == len(problem.kf_ids) and stats.n_outliers < 0.1 * len(problem.obs_lm)
 
 
-def test_landmarks_outside_the_ba_problem_ride_with_the_keyframe_that_created_them(head):
+def test_landmarks_outside_the_ba_problem_ride_with_their_reference_keyframe(head):
     """BA optimises a capped subset of the window's landmarks; the rest keep their place in the camera frame of
     their reference keyframe (the oldest observer), so a moved keyframe's own depth points move with it."""
     from advslam.slam import ba
@@ -159,10 +159,13 @@ def test_landmarks_outside_the_ba_problem_ride_with_the_keyframe_that_created_th
     for f in head[:25]:
         slam.process(f)
     problem = ba.build_problem(slam.map, head.camera, max_landmarks=50)
-    shift = np.eye(4)
+    from scipy.spatial.transform import Rotation
+
+    shift = np.eye(4)  # every free keyframe moved in the world by 2 deg and 5 cm
+    shift[:3, :3] = Rotation.from_rotvec(np.deg2rad([1.0, -1.5, 0.8])).as_matrix()
     shift[:3, 3] = [0.05, -0.02, 0.01]
     poses = problem.poses.copy()
-    poses[problem.n_fixed:] = shift @ poses[problem.n_fixed:]  # every free keyframe moved by 5 cm in the world
+    poses[problem.n_fixed:] = shift @ poses[problem.n_fixed:]
     solution = ba.BASolution(poses=poses, points=problem.points.copy(), iterations=0, error_before=0.0,
                              error_after=0.0, n_factors=0)
     free = set(problem.kf_ids[problem.n_fixed:].tolist())
@@ -174,7 +177,8 @@ def test_landmarks_outside_the_ba_problem_ride_with_the_keyframe_that_created_th
     stay = [lid for lid in slam.map.landmarks if owner[lid] not in free and lid not in in_problem]
     assert riders and stay
     for lid in riders:
-        np.testing.assert_allclose(slam.map.landmarks[lid].position, before[lid] + shift[:3, 3], atol=1e-12)
+        np.testing.assert_allclose(slam.map.landmarks[lid].position, shift[:3, :3] @ before[lid] + shift[:3, 3],
+                                   atol=1e-12)
     for lid in stay:
         np.testing.assert_array_equal(slam.map.landmarks[lid].position, before[lid])
     for lid, P in zip(problem.lm_ids, solution.points):  # the optimised ones take the solution
