@@ -79,7 +79,7 @@ class BASolution:
 
 
 def build_problem(smap, camera, window: int = 10, sigma_px: float = 1.0, huber_k: float = 1.345,
-                  max_iterations: int = 10, min_obs: int = 2, max_landmarks: int = 500,
+                  max_iterations: int = 10, min_obs: int = 2, max_landmarks: int = 1000,
                   whole_map: bool = False, min_covisible: int = 1) -> BAProblem | None:
     """The newest keyframe of ``smap``, its ``window - 1`` most covisible keyframes and their landmarks, plus
     up to ``window`` held keyframes that also observe them; None when too few to adjust. ``whole_map``:
@@ -90,8 +90,10 @@ def build_problem(smap, camera, window: int = 10, sigma_px: float = 1.0, huber_k
     handful rests its free pose on those few points: with keyframe culling over every covisible keyframe
     (not only 15-point neighbours, as now) one turned 45 deg in a BA on fr1_rpy.
 
-    At most ``max_landmarks`` landmarks take part, those seen by most window keyframes first: a few hundred
-    well-observed points fix the poses as well as thousands do, at a fraction of the cost.
+    At most ``max_landmarks`` landmarks take part (ORB-SLAM2 takes them all; the cap bounds the solve), each
+    window keyframe's best-observed share first, then those seen by most window keyframes. Too low a cap
+    starves the newest keyframe: at 500 a window of 10 gave it 50 factors against tracking's ~200 inliers, and
+    BA moved it by centimetres. The landmarks left out ride with their keyframe in :func:`apply`.
     """
     newest = smap.keyframes[-1]
     if whole_map:
@@ -108,7 +110,7 @@ def build_problem(smap, camera, window: int = 10, sigma_px: float = 1.0, huber_k
     # Only landmarks seen twice in the window constrain poses; the rest would just fit themselves.
     lids, n_obs = lids[n_obs >= min_obs], n_obs[n_obs >= min_obs]
     ranked = lids[np.lexsort((lids, -n_obs))]
-    # Every keyframe keeps a fair share of its landmarks: ranked by observers alone, the 500 would all be the
+    # Every keyframe keeps a fair share of its landmarks: ranked by observers alone, the chosen would all be the
     # old, much-seen ones, leaving the newest keyframe (whose landmarks only it and its predecessor see yet)
     # with a handful of factors, and BA free to move it by centimetres.
     rank_of = {lid: k for k, lid in enumerate(ranked.tolist())}
@@ -183,7 +185,8 @@ def solve(p: BAProblem) -> BASolution:
 
 
 def apply(smap, camera, p: BAProblem, s: BASolution, outlier_px: float = 4.0) -> BAStats:
-    """Write the optimum into ``smap`` (the map must not have changed since :func:`build_problem`) and drop
+    """Write the optimum into ``smap`` (the map must not have changed since :func:`build_problem`), move the
+    landmarks the problem left out with their reference keyframe (:meth:`Map.move_with_keyframes`), and drop
     the observations it still cannot explain: mismatches that survived RANSAC."""
     from advslam.slam.geometry import project
 

@@ -46,7 +46,7 @@ It depends only on ``Map.keyframes`` / ``Map.landmarks`` (``position``, ``observ
 3. **Correction** (:meth:`LoopCloser.close`): the essential graph (:mod:`advslam.slam.posegraph`) with every
    accepted loop edge is optimised holding the loop's old keyframe fixed, started from the loop's correction
    spread along the loop; a loop edge the optimised graph still contradicts is dropped. Each landmark moves
-   with its reference keyframe (its first observer) and the query's landmarks matched to the loop group's are
+   with its reference keyframe (:meth:`Map.move_with_keyframes`) and the query's landmarks matched to the loop group's are
    fused into them. ORB-SLAM2 also fuses the loop group's points into the query's covisible neighbours by
    projection; here only the query keyframe's matches are fused (the local-map tracking fuses the rest).
 """
@@ -344,7 +344,8 @@ class LoopCloser:
         the map itself, so the landing loop is applied here first and not returned. Off by default: measured
         on the two shared heads (the only runs with accepted loops), it made every run worse than the pose
         graph alone (fr1_rpy head200: orb/orbslam2 0.0315 -> 0.0600 m ATE, xfeat/full 0.0294 -> 0.0314 m,
-        false-tracked 0 -> 1 %); why is open (see the closing notes)."""
+        false-tracked 0 -> 1 %); why is open (see the closing notes). Measured before a BA moved the
+        landmarks it leaves out with their keyframe (:func:`advslam.slam.ba.apply`); not re-measured since."""
         corr = self._collect(smap)
         if not (self.global_ba and self.stats.accepted):
             return corr.to_hook() if corr is not None else None

@@ -23,7 +23,7 @@ import numpy as np
 class LoopCorrection:
     """Corrected keyframe poses (keyframe id -> T_wc) and, optionally, landmark positions (id -> world xyz).
 
-    Landmarks not listed move rigidly with the keyframe that created them (their first observer), as
+    Landmarks not listed move rigidly with their reference keyframe (:meth:`Map.move_with_keyframes`), as
     ORB-SLAM2 corrects map points with their reference keyframe after a pose-graph optimisation.
     ``merges`` fuses duplicate landmarks across the loop: (kept id, removed id) pairs; ``observations`` are
     (landmark id, keyframe id, keypoint) observations to add (keypoints the loop found without a landmark).

@@ -105,8 +105,8 @@ class Map:
         return redundant > ratio * len(kp)
 
     def move_with_keyframes(self, motions: dict[int, np.ndarray], skip=frozenset()) -> None:
-        """Move each landmark (but those in ``skip``) rigidly with its reference keyframe, the oldest keyframe
-        still observing it (its creator until that is culled), by that keyframe's world motion in
+        """Move each landmark (but those in ``skip``) rigidly with its reference keyframe, the lowest-id
+        keyframe observing it now (its creator while that still does), by that keyframe's world motion in
         ``motions`` (id -> 4x4 ``T_new @ inv(T_old)``): ORB-SLAM2 corrects map points with their reference
         keyframe after a loop, and a keyframe's own depth points must follow it after any pose change."""
         for lm in self.landmarks.values():

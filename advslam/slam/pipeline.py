@@ -122,7 +122,7 @@ class SlamConfig:
     ba_window: int = 10
     ba_iterations: int = 5
     #: landmarks per windowed BA (ORB-SLAM2 takes every point of the local keyframes; the cap bounds the
-    #: worker's time). Each window keyframe gets a fair share, so at 500 over 15 keyframes the newest had ~33
+    #: worker's time). Each window keyframe gets a fair share, so at 500 a window of 10 gave the newest 50
     #: against tracking's ~200 inliers, and BA moved it by centimetres (measured, three seeds on the fr1_rpy
     #: head: orb 0.040-0.043 -> 0.038-0.042 m; the synthetic return-to-start sequence drifts 0.0103 -> 0.0074)
     ba_max_landmarks: int = 1000

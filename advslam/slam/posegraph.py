@@ -18,7 +18,7 @@ As in :mod:`advslam.slam.ba`, a solve is three steps so that it can run in a wor
 Levenberg-Marquardt with a fixed ordering is deterministic: the same problem gives the same bits.
 
 **Global BA** (:func:`global_bundle_adjustment`): the windowed BA of :mod:`advslam.slam.ba` over every keyframe
-and landmark, for the end of a run.
+and every landmark seen twice (the rest ride with their keyframe), for the end of a run.
 """
 
 from __future__ import annotations
