@@ -269,13 +269,11 @@ def test_no_false_loop_along_a_repeated_texture(brick_wall):
 def test_unrelated_scene_scores_below_the_candidate_rule(rpy_run, brick_wall):
     """Synthetic keyframes against the database of real fr1_rpy keyframes: each scores lower with every real
     keyframe than with its own covisible neighbours, so none would be a loop candidate."""
-    from advslam.slam.loop import _neighbours
-
     camera, views = brick_wall
     wall = _run(views, camera, "orb", drift=0.0)
     checked = 0
     for kf in wall.map.keyframes:
-        nb = [k for k in _neighbours(wall.map, kf, wall.closer.covisible_min) if k != kf.id]
+        nb = list(wall.map.neighbours(kf, wall.closer.covisible_min, fallback=False))
         if not nb:
             continue
         floor = min(wall.closer.score(kf.id, k) for k in nb)

@@ -46,9 +46,10 @@ It depends only on ``Map.keyframes`` / ``Map.landmarks`` (``position``, ``observ
 3. **Correction** (:meth:`LoopCloser.close`): the essential graph (:mod:`advslam.slam.posegraph`) with every
    accepted loop edge is optimised holding the loop's old keyframe fixed, started from the loop's correction
    spread along the loop; a loop edge the optimised graph still contradicts is dropped. Each landmark moves
-   with its reference keyframe (:meth:`Map.move_with_keyframes`) and the query's landmarks matched to the loop group's are
-   fused into them. ORB-SLAM2 also fuses the loop group's points into the query's covisible neighbours by
-   projection; here only the query keyframe's matches are fused (the local-map tracking fuses the rest).
+   with its reference keyframe (:meth:`Map.move_with_keyframes`) and the query's landmarks matched to the loop
+   group's are fused into them. ORB-SLAM2 also fuses the loop group's points into the query's covisible
+   neighbours by projection; here only the query keyframe's matches are fused (the local-map tracking fuses
+   the rest).
 """
 
 from __future__ import annotations
@@ -185,19 +186,6 @@ def apply_correction(smap, corr: LoopCorrection) -> int:
     """Write a :class:`LoopCorrection` into the map (keyframe poses, landmark positions, fusions, new
     observations) through the tracker's one write path, :func:`advslam.slam.loophook.apply_correction`."""
     return hook_apply(smap, corr.to_hook())
-
-
-def _neighbours(smap, kf, min_shared: int) -> dict[int, int]:
-    """Covisible keyframes of ``kf``: ``{id: shared landmarks}`` with at least ``min_shared``."""
-    counts: dict[int, int] = {}
-    for lid in kf.landmark_ids[kf.landmark_ids >= 0]:
-        lm = smap.landmarks.get(int(lid))
-        if lm is None:
-            continue
-        for kid in lm.observations:
-            if kid != kf.id:
-                counts[int(kid)] = counts.get(int(kid), 0) + 1
-    return {k: n for k, n in counts.items() if n >= min_shared}
 
 
 class LoopCloser:
@@ -371,7 +359,7 @@ class LoopCloser:
                                                and self._n_inserted - self._last_loop_at < self.min_gap):
             self._groups = []
             return []
-        connected = _neighbours(smap, kf, self.covisible_min)
+        connected = smap.neighbours(kf, self.covisible_min, fallback=False)
         known = [k for k in sorted(connected) if k in self.bows]
         if not known:  # nothing to set the floor with: ORB-SLAM2's floor stays at 1, nothing passes
             self._groups = []
@@ -394,7 +382,7 @@ class LoopCloser:
         # Credit each candidate with its covisible neighbours that are candidates too (ORB-SLAM2's groups).
         groups = []
         for k, s in scores.items():
-            nb = _neighbours(smap, kfs[k], self.covisible_min)
+            nb = smap.neighbours(kfs[k], self.covisible_min, fallback=False)
             top = sorted(nb, key=lambda j: (-nb[j], j))[:10]
             acc, best_k, best_s = s, k, s
             for j in top:
@@ -413,7 +401,7 @@ class LoopCloser:
         used = [False] * len(self._groups)
         accepted = []
         for k in reps:
-            group = frozenset([k, *_neighbours(smap, kfs[k], self.covisible_min)])
+            group = frozenset([k, *smap.neighbours(kfs[k], self.covisible_min, fallback=False)])
             found = False
             for g, (prev, n) in enumerate(self._groups):
                 if group & prev:
@@ -434,7 +422,8 @@ class LoopCloser:
     def _group_landmarks(self, smap, kf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Ids, positions and descriptors of the landmarks of ``kf`` and its covisible neighbours."""
         kfs = {int(k.id): k for k in smap.keyframes}
-        members = [kf] + [kfs[k] for k in sorted(_neighbours(smap, kf, self.covisible_min)) if k in kfs]
+        near = smap.neighbours(kf, self.covisible_min, fallback=False)
+        members = [kf] + [kfs[k] for k in sorted(near) if k in kfs]
         ids, desc = [], []
         seen = set()
         for m in members:
@@ -558,7 +547,7 @@ class LoopCloser:
         # the edge where moved meets unmoved keyframes carries the whole drift and Levenberg-Marquardt takes
         # many more iterations to spread it.
         xi = gtsam.Pose3.Logmap(gtsam.Pose3(orthonormal(cand.T_wc @ np.linalg.inv(query.T_wc))))
-        group = {cand.query_id, *_neighbours(smap, query, self.covisible_min)}
+        group = {cand.query_id, *smap.neighbours(query, self.covisible_min, fallback=False)}
         span = max(cand.query_id - cand.match_id, 1)
         initial = {}
         for k, kf in sorted(kfs.items()):

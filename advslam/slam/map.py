@@ -186,12 +186,15 @@ class Map:
                     counts[kid] = counts.get(kid, 0) + 1
         return counts
 
-    def neighbours(self, kf: Keyframe, min_shared: int = 15) -> dict[int, int]:
+    def neighbours(self, kf: Keyframe, min_shared: int = 15, fallback: bool = True) -> dict[int, int]:
         """ORB-SLAM2's covisibility-graph neighbours of ``kf``: the keyframes sharing at least ``min_shared``
-        landmarks with it (an edge of its graph, 15), or the one sharing most when none does."""
+        landmarks with it (an edge of its graph, 15), or with ``fallback`` the one sharing most when none
+        does (tracking and BA want a neighbour; place recognition wants only true edges)."""
         counts = self.covisible(kf)
         strong = {k: n for k, n in counts.items() if n >= min_shared}
-        return strong or dict(sorted(counts.items(), key=lambda kv: (-kv[1], -kv[0]))[:1])
+        if strong or not fallback:
+            return strong
+        return dict(sorted(counts.items(), key=lambda kv: (-kv[1], -kv[0]))[:1])
 
     def local_keyframes(self, ref: Keyframe, n: int) -> list[Keyframe]:
         """``ref`` and the ``n - 1`` keyframes sharing most landmarks with it (its covisibility neighbours)."""
