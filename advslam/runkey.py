@@ -7,14 +7,17 @@ or the code that computes results makes the next run recompute instead of servin
   the process by (path, size, mtime_ns), so a notebook grid of 50 runs on one sequence hashes it once; a file
   rewritten with the same size and mtime within one process would be missed, a trade-off for speed.
 - Models: a spec's ``KIND:PATH[:PATH]`` parts that name files are hashed (TFLite, darknet, ONNX weights).
-- Code: :func:`code_version` hashes the sources of the modules that compute results (not the CLI, report or
-  figure code) with the versions of the libraries that do the numerical work.
+- Code: :func:`code_version` hashes the code of the modules that compute results (not the CLI, report or
+  figure code; their syntax trees, so comments and docstrings do not count) with the versions of the
+  libraries that do the numerical work.
 """
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import re
+import sys
 from functools import lru_cache
 from pathlib import Path
 
@@ -63,19 +66,39 @@ def spec_sha256(spec: str | None) -> str | None:
     return h.hexdigest()
 
 
-@lru_cache(maxsize=1)
-def code_version() -> str:
-    """sha256 of the sources that compute results plus the numerical libraries' versions (first 16 hex)."""
-    root = Path(advslam.__file__).parent
-    h = hashlib.sha256()
-    for entry in RESULT_SOURCES:
+def _behaviour(source: bytes, name: str) -> bytes:
+    """A module's code as Python runs it: its syntax tree without comments and docstrings, so that a commit
+    that only rewords them keeps every cached run (hashed bytes would recompute hours of runs for it)."""
+    tree = ast.parse(source, filename=name)
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and node.body:
+            first = node.body[0]
+            if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant) \
+                    and isinstance(first.value.value, str):
+                node.body = node.body[1:] or [ast.Pass()]
+    return ast.dump(tree).encode()
+
+
+def sources_version(root: Path, sources=RESULT_SOURCES) -> str:
+    """sha256 (first 16 hex) of the code of ``sources`` under ``root`` (modules, or packages read whole, less
+    the presentation modules) and of the Python that parses it (the tree's form is Python's)."""
+    h = hashlib.sha256(f"python {sys.version_info.major}.{sys.version_info.minor}".encode())
+    for entry in sources:
         path = root / entry
         files = sorted(path.rglob("*.py")) if path.is_dir() else [path]
         for f in files:
             if f.name in _PRESENTATION:
                 continue
             h.update(f.relative_to(root).as_posix().encode())
-            h.update(f.read_bytes())
+            h.update(_behaviour(f.read_bytes(), str(f)))
+    return h.hexdigest()[:16]
+
+
+@lru_cache(maxsize=1)
+def code_version() -> str:
+    """The version of the code that computes results (:func:`sources_version` of the package) plus the
+    numerical libraries' versions (first 16 hex)."""
+    h = hashlib.sha256(sources_version(Path(advslam.__file__).parent).encode())
     versions = package_versions()
     for name in sorted(versions):
         h.update(f"{name}=={versions[name]}".encode())
