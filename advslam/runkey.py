@@ -81,16 +81,19 @@ def _behaviour(source: bytes, name: str) -> bytes:
 
 def sources_version(root: Path, sources=RESULT_SOURCES) -> str:
     """sha256 (first 16 hex) of the code of ``sources`` under ``root`` (modules, or packages read whole, less
-    the presentation modules) and of the Python that parses it (the tree's form is Python's)."""
+    the presentation modules), of the data files the packages ship (e.g. the loop closer's vocabularies, as
+    bytes) and of the Python that parses the code (the tree's form is Python's)."""
     h = hashlib.sha256(f"python {sys.version_info.major}.{sys.version_info.minor}".encode())
     for entry in sources:
         path = root / entry
-        files = sorted(path.rglob("*.py")) if path.is_dir() else [path]
+        files = sorted(f for f in path.rglob("*") if f.is_file() and "__pycache__" not in f.parts) \
+            if path.is_dir() else [path]
         for f in files:
             if f.name in _PRESENTATION:
                 continue
             h.update(f.relative_to(root).as_posix().encode())
-            h.update(_behaviour(f.read_bytes(), str(f)))
+            data = f.read_bytes()
+            h.update(_behaviour(data, str(f)) if f.suffix == ".py" else data)
     return h.hexdigest()[:16]
 
 

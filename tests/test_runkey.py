@@ -63,6 +63,15 @@ def test_changing_the_code_changes_the_version(tmp_path):
     extra = _package(tmp_path / "extra")
     (extra / "slam" / "more.py").write_text(textwrap.dedent("X = 1\n"))
     assert sources_version(extra, SOURCES) != base  # a package is read whole
+    data = _package(tmp_path / "data")
+    (data / "slam" / "vocab.npz").write_bytes(b"words")  # data a package ships counts as bytes
+    with_data = sources_version(data, SOURCES)
+    (data / "slam" / "vocab.npz").write_bytes(b"other words")
+    retrained = sources_version(data, SOURCES)
+    assert len({base, with_data, retrained}) == 3
+    (data / "slam" / "__pycache__").mkdir()
+    (data / "slam" / "__pycache__" / "step.cpython-311.pyc").write_bytes(b"bytecode")  # never counts
+    assert sources_version(data, SOURCES) == retrained
 
 
 def test_the_package_has_one_code_version():

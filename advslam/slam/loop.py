@@ -20,7 +20,7 @@ hook, :meth:`LoopCloser.on_keyframe`, does this with ``background=True``: the po
 process while tracking goes on and its correction lands at the next keyframe.
 
 It depends only on ``Map.keyframes`` / ``Map.landmarks`` (``position``, ``observations``), ``Map.observe`` /
-``remove_observation`` / ``version``, and the keyframes' ``id``, ``frame_index``, ``T_wc``,
+``remove_observation`` / ``neighbours`` / ``version``, and the keyframes' ``id``, ``frame_index``, ``T_wc``,
 ``features.descriptors``, ``uv``, ``z`` and ``landmark_ids``. Keyframe ids need not be list positions.
 
 1. **Recognition** (:meth:`LoopCloser.detect`): each keyframe's TF-IDF bag of words
