@@ -186,20 +186,16 @@ def solve(p: BAProblem) -> BASolution:
 
 def apply(smap, camera, p: BAProblem, s: BASolution, outlier_px: float = 4.0) -> BAStats:
     """Write the optimum into ``smap`` (the map must not have changed since :func:`build_problem`), move the
-    landmarks the problem left out with their reference keyframe (:meth:`Map.move_with_keyframes`), and drop
+    landmarks the problem left out with their reference keyframe (:meth:`Map.move_keyframes`), and drop
     the observations it still cannot explain: mismatches that survived RANSAC."""
     from advslam.slam.geometry import project
 
-    motions = {}
-    for kid, T in zip(p.kf_ids[p.n_fixed:], s.poses[p.n_fixed:]):
-        kf = smap.keyframe(kid)
-        motions[int(kid)] = T @ np.linalg.inv(kf.T_wc)
-        kf.T_wc = T
     # The landmarks left out of the problem (seen once in the window, or past max_landmarks) ride with their
     # reference keyframe: left where they were, a keyframe's fresh depth points would sit centimetres off its
     # corrected pose, and the next frame, tracking both, would be pulled between the two (measured: xfeat on
     # the fr1_rpy head, ATE 0.029-0.030 -> 0.027-0.028 m over three seeds, false-tracked 1.5-2 % -> 0 %).
-    smap.move_with_keyframes(motions, skip=set(p.lm_ids.tolist()))
+    free = dict(zip(p.kf_ids[p.n_fixed:].tolist(), s.poses[p.n_fixed:]))
+    smap.move_keyframes(free, skip=set(p.lm_ids.tolist()))
     for lid, P in zip(p.lm_ids, s.points):
         smap.landmarks[int(lid)].position = P
     n_out = 0

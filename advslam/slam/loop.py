@@ -46,7 +46,7 @@ It depends only on ``Map.keyframes`` / ``Map.landmarks`` (``position``, ``observ
 3. **Correction** (:meth:`LoopCloser.close`): the essential graph (:mod:`advslam.slam.posegraph`) with every
    accepted loop edge is optimised holding the loop's old keyframe fixed, started from the loop's correction
    spread along the loop; a loop edge the optimised graph still contradicts is dropped. Each landmark moves
-   with its reference keyframe (:meth:`Map.move_with_keyframes`) and the query's landmarks matched to the loop
+   with its reference keyframe (:meth:`Map.move_keyframes`) and the query's landmarks matched to the loop
    group's are fused into them. ORB-SLAM2 also fuses the loop group's points into the query's covisible
    neighbours by projection; here only the query keyframe's matches are fused (the local-map tracking fuses
    the rest).

@@ -23,7 +23,7 @@ import numpy as np
 class LoopCorrection:
     """Corrected keyframe poses (keyframe id -> T_wc) and, optionally, landmark positions (id -> world xyz).
 
-    Landmarks not listed move rigidly with their reference keyframe (:meth:`Map.move_with_keyframes`), as
+    Landmarks not listed move rigidly with their reference keyframe (:meth:`Map.move_keyframes`), as
     ORB-SLAM2 corrects map points with their reference keyframe after a pose-graph optimisation.
     ``merges`` fuses duplicate landmarks across the loop: (kept id, removed id) pairs; ``observations`` are
     (landmark id, keyframe id, keypoint) observations to add (keypoints the loop found without a landmark).
@@ -49,13 +49,7 @@ def apply_correction(smap, corr: LoopCorrection) -> int:
     by themselves (they are stored relative to them)."""
     # A closer may name a keyframe culled since it planned the correction: that one has nothing left to move.
     poses = {kid: T for kid, T in corr.keyframe_poses.items() if kid in smap}
-    motions = {}
-    for kid, T in poses.items():
-        kf = smap.keyframe(kid)
-        T = np.asarray(T, dtype=float).copy()
-        motions[kid] = T @ np.linalg.inv(kf.T_wc)
-        kf.T_wc = T
-    smap.move_with_keyframes(motions, skip=corr.landmark_positions.keys())
+    smap.move_keyframes(poses, skip=corr.landmark_positions.keys())
     for lid, P in corr.landmark_positions.items():
         if lid in smap.landmarks:
             smap.landmarks[lid].position = np.asarray(P, dtype=float).copy()

@@ -104,11 +104,17 @@ class Map:
                         for lid in kf.landmark_ids[kp])
         return redundant > ratio * len(kp)
 
-    def move_with_keyframes(self, motions: dict[int, np.ndarray], skip=frozenset()) -> None:
-        """Move each landmark (but those in ``skip``) rigidly with its reference keyframe, the lowest-id
-        keyframe observing it now (its creator while that still does), by that keyframe's world motion in
-        ``motions`` (id -> 4x4 ``T_new @ inv(T_old)``): ORB-SLAM2 corrects map points with their reference
-        keyframe after a loop, and a keyframe's own depth points must follow it after any pose change."""
+    def move_keyframes(self, poses: dict[int, np.ndarray], skip=frozenset()) -> None:
+        """Give keyframes new poses (id -> T_wc) and move each landmark (but those in ``skip``) rigidly with
+        its reference keyframe, the lowest-id keyframe observing it now (its creator while that still does):
+        ORB-SLAM2 corrects map points with their reference keyframe after a loop, and a keyframe's own depth
+        points must follow it after any pose change."""
+        motions = {}
+        for kid, T in poses.items():
+            kf = self._keyframes[int(kid)]
+            T = np.asarray(T, dtype=float).copy()
+            motions[int(kid)] = T @ np.linalg.inv(kf.T_wc)
+            kf.T_wc = T
         for lm in self.landmarks.values():
             if lm.id in skip or not lm.observations:
                 continue
