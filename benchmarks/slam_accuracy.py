@@ -85,7 +85,8 @@ def main(argv: list[str] | None = None) -> int:
                 runs = []
                 for seed in seeds:
                     cfg = SlamConfig(features=fe, profile=prof, seed=seed, **overrides)
-                    res = run_slam(frames, seq.camera, cfg, gt_path=seq.groundtruth_path, progress=False)
+                    res = run_slam(frames, seq.camera, cfg, gt_path=seq.groundtruth_path, progress=False,
+                                   prefetch=True)
                     m = {k: float(res.metrics[k]) for k in METRICS}
                     m.update(n_keyframes=res.n_keyframes, n_culled_keyframes=res.n_culled_keyframes,
                              n_loop_corrections=res.n_loop_corrections)

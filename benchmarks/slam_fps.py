@@ -5,6 +5,9 @@
 Default sequence: the shared fr1_xyz head (640x480). Models are loaded and warmed up before timing; the time
 is the sum of the per-frame ``t_total`` (what ``Slam.process`` spends) plus the wait for the last
 bundle adjustment, which by default runs in a worker process beside tracking (``--ba-inline``: in line).
+The front end runs a frame ahead of the tracker, in a thread (``advslam.slam.pipeline.lookahead``, as
+``advslam slam`` runs; ``--no-prefetch``: in line), so a frame's time is the wait for its features plus the
+tracking, and the "features" stage printed is the front end's own time beside it.
 It times the live mode (``SlamConfig(deterministic=False)``: Open3D's odometry on every core, runs differ by
 thread timing); ``--deterministic`` times the study's bit-reproducible default. Prints a per-stage profile per
 front end, and as its LAST line one JSON object ``{"orb": fps, "xfeat": fps, "aliked": fps, "disk": fps}``.
@@ -28,7 +31,7 @@ STAGES = ("t_features", "t_matching", "t_pnp", "t_odometry", "t_ba")
 def main(argv: list[str] | None = None) -> int:
     from advslam.data.tum import TumSequence
     from advslam.paths import shared_dir
-    from advslam.slam.pipeline import Slam, SlamConfig
+    from advslam.slam.pipeline import Slam, SlamConfig, lookahead
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("seq_dir", nargs="?", default=None)
@@ -41,6 +44,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--profile", default="full", help="SLAM profile (advslam.slam.profiles; default %(default)s)")
     ap.add_argument("--ba-inline", action="store_true",
                     help="run bundle adjustment in the tracking thread (SlamConfig.ba_background=False)")
+    ap.add_argument("--no-prefetch", action="store_true",
+                    help="extract each frame's features in line, not one frame ahead beside tracking "
+                         "(advslam.slam.pipeline.lookahead; the same records either way)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     seq_dir = args.seq_dir
@@ -68,15 +74,18 @@ def main(argv: list[str] | None = None) -> int:
             worker("loop")
         slam = Slam(seq.camera, config)
         slam.extractor = warm.extractor  # the warmed-up model
-        recs = [slam.process(f) for f in frames]
+        source = ((f, None) for f in frames) if args.no_prefetch else lookahead(slam, frames)
+        recs = [slam.process(f, extracted) for f, extracted in source]
         t = time.perf_counter()
         slam.finish()  # the last BA still in flight counts too
         total = sum(r.t_total for r in recs) + time.perf_counter() - t
         out[name] = round(len(recs) / total, 2)
         prof = {k[2:]: 1000 * float(np.mean([getattr(r, k) for r in recs])) for k in STAGES}
-        other = 1000 * total / len(recs) - sum(prof.values())
+        # Prefetched, the front end's time runs beside the tracker's and is not part of the frame's.
+        other = 1000 * total / len(recs) - sum(v for k, v in prof.items() if args.no_prefetch or k != "features")
         tracked = sum(r.tracked for r in recs)
-        mode = ("deterministic" if args.deterministic else "live") + f", {args.profile}"
+        mode = ("deterministic" if args.deterministic else "live") + f", {args.profile}" + \
+            (", features in line" if args.no_prefetch else ", features a frame ahead")
         print(f"{name} ({mode}): {out[name]:.2f} fps over {len(recs)} frames ({tracked} tracked, {len(slam.map)} keyframes); "
               "ms/frame " + " ".join(f"{k}={v:.1f}" for k, v in prof.items()) + f" other={other:.1f}",
               flush=True)

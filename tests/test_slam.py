@@ -104,6 +104,32 @@ def test_runs_are_bit_identical(head):
     np.testing.assert_array_equal(poses(), poses())
 
 
+@pytest.mark.parametrize("name", ["orb", "xfeat"])
+def test_features_a_frame_ahead_give_the_same_run(head, name):
+    """``prefetch`` extracts frame i+1's features in a thread while frame i is tracked: the records and the
+    trajectory are the same bits as in line, and the per-frame time counts the wait, not the extraction."""
+    frames = head[:20]
+    runs = {p: run_slam(frames, head.camera, SlamConfig(features=name), progress=False, prefetch=p)
+            for p in (False, True)}
+    np.testing.assert_array_equal(runs[True].poses, runs[False].poses)
+    same = ("state", "n_keypoints", "n_inliers", "work", "keyframe", "reason")
+    assert [[getattr(r, k) for k in same] for r in runs[True].records] == \
+        [[getattr(r, k) for k in same] for r in runs[False].records]
+    assert all(r.t_features > 0 for r in runs[True].records)
+
+
+def test_a_bad_frame_ahead_raises_its_own_error(head):
+    """A frame the front end thread cannot take raises when the tracker reaches it, naming it, as in line."""
+    frames = list(head[:6])
+    frames[4] = frames[4].replace(rgb=frames[4].rgb[:240])
+    for prefetch in (False, True):
+        seen = []
+        with pytest.raises(SlamError, match="frame 4 .*do not match camera"):
+            run_slam(frames, head.camera, SlamConfig(features="orb"), progress=False, prefetch=prefetch,
+                     on_record=lambda i, rec: seen.append(i))
+        assert seen == [0, 1, 2, 3]
+
+
 _RUN_TO_NPY = """
 import sys, numpy as np
 from advslam.data.tum import TumSequence

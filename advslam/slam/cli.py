@@ -53,7 +53,8 @@ def _slam(args: argparse.Namespace) -> int:
                         use_pnp=not args.no_pnp, seed=args.seed, deterministic=not args.live, **kw)
     # Staged: a failed rerun leaves the previous run whole, never a new frames.csv beside an old trajectory.
     with staged(args.out, SLAM_OUTPUTS) as tmp:
-        result = run_slam(seq, seq.camera, config, out_dir=tmp, progress=not args.no_progress)
+        # The front end runs a frame ahead: nothing here reacts to a record, and the result is the same.
+        result = run_slam(seq, seq.camera, config, out_dir=tmp, progress=not args.no_progress, prefetch=True)
     shown = {k: v for k, v in result.metrics.items() if k not in ("config", "provenance")}
     print(dumps(shown, indent=2, sort_keys=True, default=str))
     return 0

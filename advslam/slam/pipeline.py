@@ -22,10 +22,12 @@ keyframes' refinement. The first frame defines the world (identity).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -347,13 +349,20 @@ class Slam:
                             f"{self.camera.name} ({w}x{h})")
 
     # ------------------------------------------------------------------ per frame
-    def process(self, frame: Frame) -> FrameRecord:
-        """Track one frame (online) and return its record."""
-        t0 = time.perf_counter()
+    def extract(self, frame: Frame) -> tuple[Features, float]:
+        """Check ``frame`` and run the front end on it: ``(features, seconds)``. They depend on the image
+        alone, never on the tracker's state, so :func:`track` may extract the next frame's while this one
+        is tracked (``prefetch``)."""
         self._check_frame(frame)
         t = time.perf_counter()
         feats = self.extractor(frame.rgb)  # the front end keeps its threads (torch, OpenCV)
-        t_features = time.perf_counter() - t
+        return feats, time.perf_counter() - t
+
+    def process(self, frame: Frame, extracted: Future | None = None) -> FrameRecord:
+        """Track one frame (online) and return its record. ``extracted``: a future of :meth:`extract` for
+        this frame, started earlier beside tracking; ``t_total`` then counts the wait for it, not its run."""
+        t0 = time.perf_counter()
+        feats, t_features = self.extract(frame) if extracted is None else extracted.result()
         with _one_blas_thread():
             return self._process(frame, feats, t0, t_features)
 
@@ -832,21 +841,45 @@ class Slam:
                           n_loop_corrections=self.n_loop_corrections, n_culled_keyframes=self.map.n_culled)
 
 
+def lookahead(slam: Slam, frames: Iterable[Frame]) -> Iterator[tuple[Frame, Future]]:
+    """``(frame, future of slam.extract(frame))``, the front end one frame ahead: while the tracker works on
+    frame i, a thread extracts frame i+1's features (the CNN and OpenCV release the GIL, and the tracker
+    uses about one core). The features are the same bits either way, so a run's records and trajectory are
+    too; the frame source is read one frame early, which an online attack schedule (reacting to the last
+    record) forbids."""
+    it = iter(frames)
+    with ThreadPoolExecutor(1, thread_name_prefix="advslam-features") as pool:
+        current = next(it, None)
+        if current is None:
+            return
+        pending = pool.submit(slam.extract, current)
+        for frame in it:
+            following = pool.submit(slam.extract, frame)
+            yield current, pending
+            current, pending = frame, following
+        yield current, pending
+
+
 def track(frames: Sequence[Frame] | Iterable[Frame], camera: Camera, config: SlamConfig | None = None, *,
-          on_record: Callable[[int, FrameRecord], None] | None = None, loop: LoopCloser | None = None) -> SlamResult:
+          on_record: Callable[[int, FrameRecord], None] | None = None, loop: LoopCloser | None = None,
+          prefetch: bool = False) -> SlamResult:
     """Run the tracker over ``frames`` and return its records and trajectory; no file is read or written here
     (:mod:`advslam.slam.run` records and evaluates). ``on_record(index, record)`` is called after each frame,
     before the next one is read: the run log streams rows this way, and the online attack schedules observe
-    SLAM's per-frame time."""
+    SLAM's per-frame time. ``prefetch``: extract each next frame's features beside tracking
+    (:func:`lookahead`: the same result, sooner when a core is free); it reads the source one frame early,
+    so only for a source that does not react to ``on_record``."""
     config = config or SlamConfig()
     if hasattr(frames, "__len__") and len(frames) < 2:
         raise SlamError(f"the sequence has {len(frames)} frame(s); SLAM needs at least 2 "
                         "(check --start / --max-frames)")
     slam = Slam(camera, config, loop=loop)
-    for frame in frames:
-        rec = slam.process(frame)
-        if on_record is not None:
-            on_record(frame.index, rec)
+    source = lookahead(slam, frames) if prefetch else ((f, None) for f in frames)
+    with contextlib.closing(source):  # on an error, the thread finishes its frame before this returns
+        for frame, extracted in source:
+            rec = slam.process(frame, extracted)
+            if on_record is not None:
+                on_record(frame.index, rec)
     result = slam.result()
     if len(result.records) < 2:
         raise SlamError(f"only {len(result.records)} frame(s) were processed; SLAM needs at least 2")

@@ -136,11 +136,11 @@ def _with_progress(frames, config: SlamConfig, hooks: list):
 
 def run_slam(frames: Sequence[Frame] | Iterable[Frame], camera: Camera, config: SlamConfig | None = None,
              out_dir: str | Path | None = None, gt_path: str | Path | None = None, progress: bool = True,
-             on_record: Callable[[int, FrameRecord], None] | None = None) -> SlamResult:
+             on_record: Callable[[int, FrameRecord], None] | None = None, prefetch: bool = False) -> SlamResult:
     """Track ``frames`` and record the run: ``result.metrics`` always; with ``out_dir`` (an existing
     directory, written in place: callers stage it, see :mod:`advslam.rundir`) also ``frames.csv``,
     ``trajectory.txt`` and ``metrics.json``. ``gt_path`` defaults to the sequence's groundtruth when
-    ``frames`` is a TumSequence; ``on_record`` as in :func:`~advslam.slam.pipeline.track`."""
+    ``frames`` is a TumSequence; ``on_record`` and ``prefetch`` as in :func:`~advslam.slam.pipeline.track`."""
     config = config or SlamConfig()
     root = getattr(frames, "root", None)
     if gt_path is None and getattr(frames, "groundtruth_path", None) is not None and frames.groundtruth_path.is_file():
@@ -156,7 +156,7 @@ def run_slam(frames: Sequence[Frame] | Iterable[Frame], camera: Camera, config: 
             hook(index, rec)
 
     try:
-        result = track(source, camera, config, on_record=observe)
+        result = track(source, camera, config, on_record=observe, prefetch=prefetch)
     finally:
         if log is not None:
             log.close()
