@@ -40,9 +40,15 @@ def test_front_end_interface(head, name):
     assert (f.keypoints >= 0).all() and (f.keypoints[:, 0] < 640).all() and (f.keypoints[:, 1] < 480).all()
     if name == "orb":
         assert f.descriptors.dtype == np.uint8 and f.descriptors.shape[1] == 32
+        # Each keypoint's sigma is its pyramid level's scale factor, and the levels are used.
+        level = np.log(f.sigma) / np.log(1.2)
+        np.testing.assert_allclose(level, np.round(level), atol=1e-5)
+        assert np.round(level).min() == 0 and 3 <= np.round(level).max() <= 7
+        assert f.subset(np.arange(5)).sigma.tolist() == f.sigma[:5].tolist()
     else:
         assert f.descriptors.dtype == np.float32
         np.testing.assert_allclose(np.linalg.norm(f.descriptors, axis=1), 1.0, atol=1e-5)
+        assert f.sigma is None and f.sigmas(np.arange(3)) == 1.0  # single scale: 1 px each
     assert len(ex(np.zeros_like(head[0].rgb))) == 0  # a black frame has no features
 
 
@@ -159,6 +165,11 @@ def test_background_ba_solves_as_in_line(head):
         slam.process(f)
     problem = ba.build_problem(slam.map, head.camera)
     assert problem is not None and len(problem.kf_ids) >= 3 and len(problem.obs_lm) > 100
+    # Each ORB observation carries its keypoint's pyramid sigma into its factor.
+    kfs = {int(k): slam.map.keyframe(int(k)) for k in problem.kf_ids}
+    expect = [kfs[int(problem.kf_ids[i])].features.sigma[kp] for i, kp in zip(problem.obs_kf, problem.obs_kp)]
+    np.testing.assert_array_equal(problem.obs_sigma, expect)
+    assert problem.obs_sigma.max() > 2
     local = ba.solve(problem)
     worker = ba.worker("ba")
     remote = worker.receive(worker.send(ba.solve, problem))

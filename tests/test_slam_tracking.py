@@ -45,6 +45,26 @@ def test_pose_optimisation_recovers_the_pose_and_rejects_outliers():
     assert 0.2 < fit.rmse_px < 1.0
 
 
+def test_pose_optimisation_weighs_each_keypoint_by_its_pyramid_sigma():
+    """ORB-SLAM2's invSigma2: a keypoint of a coarse pyramid level (sigma s px) has its residuals in units of
+    s and a gate of chi2 * s^2, so its larger pixel noise is neither an outlier nor a pull on the pose; one
+    sigma of 1 for all is the same bits as the scalar default."""
+    rng, P, T, uv, z = _scene()
+    sigma = 1.2 ** rng.integers(0, 8, len(P)).astype(float)
+    noisy = uv + rng.normal(0, 1.0, uv.shape) * sigma[:, None]
+    weighted = optimize_pose(CAM, T, P, noisy, z, sigma_px=sigma)
+    flat = optimize_pose(CAM, T, P, noisy, z)
+    coarse = sigma > 2.5
+    assert np.isin(np.flatnonzero(coarse), weighted.inliers).mean() > 0.8  # kept at their own gate
+    assert np.isin(np.flatnonzero(coarse), flat.inliers).mean() < 0.5  # at 1 px they fall outside it
+    assert pose_delta(weighted.T_wc, T)[0] < 0.004
+    assert 0.5 < weighted.rmse_px < 1.2  # in sigmas: about 1 for a true pose
+    ones = optimize_pose(CAM, T, P, noisy, z, sigma_px=np.ones(len(P)))
+    np.testing.assert_array_equal(ones.T_wc, flat.T_wc)
+    np.testing.assert_array_equal(ones.inliers, flat.inliers)
+    assert ones.rmse_px == flat.rmse_px
+
+
 def test_guided_search_matches_near_the_projection_only():
     rng, P, T, uv, z = _scene(n=300, seed=1)
     inside = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < CAM.width) & (uv[:, 1] >= 0) & (uv[:, 1] < CAM.height)

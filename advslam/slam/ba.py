@@ -7,7 +7,8 @@ window to the map around it instead of to whichever keyframe happened to be olde
 
 Each observation is one ``GenericStereoFactor3D``: the keypoint plus a virtual right-camera coordinate
 ``u_R = u_L - bf / z`` from its depth, which is how ORB-SLAM2 puts RGB-D depth into a reprojection error
-(one residual for the pixel, one that is in effect inverse depth). The loss is Huber. The oldest keyframe of
+(one residual for the pixel, one that is in effect inverse depth), with its keypoint's sigma (the pyramid
+level's scale factor, ORB-SLAM2's invSigma2 weighting; 1 px for single-scale front ends). The loss is Huber. The oldest keyframe of
 the window is held (all but) fixed for gauge when no other keyframe observes its landmarks.
 
 A run is three steps so that the optimisation can leave the tracking thread: :func:`build_problem` copies the
@@ -63,6 +64,9 @@ class BAProblem:
     obs_uvz: np.ndarray  #: (k, 3) undistorted u, v and depth
     intrinsics: tuple[float, float, float, float]  #: fx, fy, cx, cy
     sigma_px: float = 1.0
+    #: (k,) each observation's pixel sigma (its keypoint's pyramid level, ORB-SLAM2's invSigma2 weighting);
+    #: None: ``sigma_px`` for all (single-scale front ends)
+    obs_sigma: np.ndarray | None = None
     huber_k: float = 1.345
     max_iterations: int = 10
     n_fixed: int = 1  #: the first ``n_fixed`` poses are held (priors of 1e-6)
@@ -144,12 +148,15 @@ def build_problem(smap, camera, window: int = 10, sigma_px: float = 1.0, huber_k
         obs_kp.append(kp)
     obs_kf_arr, obs_kp_arr = np.concatenate(obs_kf), np.concatenate(obs_kp)
     uvz = np.concatenate([np.column_stack([kf.uv[kp], kf.z[kp]]) for kf, kp in zip(kfs, obs_kp)])
+    multi_scale = any(kf.features.sigma is not None for kf in kfs)
+    obs_sigma = np.concatenate([np.broadcast_to(kf.features.sigmas(kp), (len(kp),)) for kf, kp in zip(kfs, obs_kp)]
+                               ).astype(float) * sigma_px if multi_scale else None
     return BAProblem(
         kf_ids=np.array([kf.id for kf in kfs]), poses=np.stack([kf.T_wc for kf in kfs]).astype(float),
         lm_ids=chosen, points=np.stack([smap.landmarks[int(i)].position for i in chosen]).astype(float),
         obs_lm=np.concatenate(obs_lm), obs_kf=obs_kf_arr, obs_kp=obs_kp_arr,
         obs_uvz=uvz.astype(float), intrinsics=(camera.fx, camera.fy, camera.cx, camera.cy),
-        sigma_px=sigma_px, huber_k=huber_k, max_iterations=max_iterations, n_fixed=n_fixed)
+        sigma_px=sigma_px, obs_sigma=obs_sigma, huber_k=huber_k, max_iterations=max_iterations, n_fixed=n_fixed)
 
 
 def solve(p: BAProblem) -> BASolution:
@@ -159,8 +166,15 @@ def solve(p: BAProblem) -> BASolution:
 
     fx, fy, cx, cy = p.intrinsics
     K = gtsam.Cal3_S2Stereo(fx, fy, 0.0, cx, cy, BF / fx)
-    noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(p.huber_k),
-                                           gtsam.noiseModel.Isotropic.Sigma(3, p.sigma_px))
+    noises: dict[float, object] = {}  # one robust noise model per sigma (an ORB pyramid has 8)
+
+    def noise(sigma: float):
+        if sigma not in noises:
+            noises[sigma] = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(p.huber_k),
+                                                           gtsam.noiseModel.Isotropic.Sigma(3, sigma))
+        return noises[sigma]
+
+    sigmas = np.full(len(p.obs_lm), p.sigma_px) if p.obs_sigma is None else p.obs_sigma
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     for i, T in enumerate(p.poses):
@@ -170,8 +184,9 @@ def solve(p: BAProblem) -> BASolution:
         graph.add(gtsam.PriorFactorPose3(X(i), gtsam.Pose3(p.poses[i]), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
     for j, P in enumerate(p.points):
         values.insert(L(j), P)
-    for j, i, (u, v, z) in zip(p.obs_lm, p.obs_kf, p.obs_uvz):
-        graph.add(gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(u, u - BF / z, v), noise, X(int(i)), L(int(j)), K))
+    for j, i, (u, v, z), sigma in zip(p.obs_lm, p.obs_kf, p.obs_uvz, sigmas):
+        graph.add(gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(u, u - BF / z, v), noise(float(sigma)), X(int(i)),
+                                              L(int(j)), K))
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(p.max_iterations)
     params.setRelativeErrorTol(1e-4)
@@ -205,9 +220,10 @@ def apply(smap, camera, p: BAProblem, s: BASolution, outlier_px: float = 4.0) ->
             continue
         uv, z = project(camera, s.poses[i], s.points[p.obs_lm[sel]])
         meas = p.obs_uvz[sel]
+        gate = outlier_px if p.obs_sigma is None else outlier_px * p.obs_sigma[sel]  # in sigmas, as the factors
         with np.errstate(divide="ignore", invalid="ignore"):
-            bad = ~((z > 0) & (np.linalg.norm(uv - meas[:, :2], axis=1) < outlier_px)
-                    & (np.abs(BF / z - BF / meas[:, 2]) < outlier_px))
+            bad = ~((z > 0) & (np.linalg.norm(uv - meas[:, :2], axis=1) < gate)
+                    & (np.abs(BF / z - BF / meas[:, 2]) < gate))
         for lid in p.lm_ids[p.obs_lm[sel][bad]]:
             smap.remove_observation(int(lid), int(kid))
         n_out += int(bad.sum())

@@ -33,16 +33,25 @@ class Features:
     keypoints: np.ndarray  #: (N, 2) float32, x y
     scores: np.ndarray  #: (N,) float32
     descriptors: np.ndarray  #: (N, D) float32 L2-normalised, or (N, 32) uint8 for ORB
+    #: (N,) pixel sigma of each keypoint's position: its pyramid level's scale factor (ORB: 1.2 ** octave; the
+    #: square is ORB-SLAM2's mvLevelSigma2, which weights each observation and scales its inlier gate). None:
+    #: 1 px for every keypoint (the single-scale CNN front ends)
+    sigma: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.keypoints)
+
+    def sigmas(self, idx: np.ndarray) -> np.ndarray | float:
+        """The pixel sigmas of keypoints ``idx``; the scalar 1.0 for a single-scale front end."""
+        return 1.0 if self.sigma is None else self.sigma[idx]
 
     @property
     def binary(self) -> bool:
         return self.descriptors.dtype == np.uint8
 
     def subset(self, idx: np.ndarray) -> "Features":
-        return Features(self.keypoints[idx], self.scores[idx], self.descriptors[idx])
+        return Features(self.keypoints[idx], self.scores[idx], self.descriptors[idx],
+                        None if self.sigma is None else self.sigma[idx])
 
 
 def _empty(dim: int, binary: bool) -> Features:
@@ -197,8 +206,9 @@ class OrbExtractor(FeatureExtractor):
         kps, desc = self.orb.detectAndCompute(gray, None)
         if desc is None or not kps:
             return _empty(self.dim, True)
+        octave = np.array([k.octave for k in kps], np.float64)
         return Features(np.array([k.pt for k in kps], np.float32), np.array([k.response for k in kps], np.float32),
-                        desc)
+                        desc, (self.orb.getScaleFactor() ** octave).astype(np.float64))
 
 
 #: The front-end names, in help order.

@@ -332,8 +332,9 @@ class LoopCloser:
         the map itself, so the landing loop is applied here first and not returned. Off by default: measured
         on the two shared heads (the only runs with accepted loops), it made every run worse than the pose
         graph alone (fr1_rpy head200: orb/orbslam2 0.0315 -> 0.0600 m ATE, xfeat/full 0.0294 -> 0.0314 m,
-        false-tracked 0 -> 1 %); why is open (see the closing notes). Measured before a BA moved the
-        landmarks it leaves out with their keyframe (:func:`advslam.slam.ba.apply`); not re-measured since."""
+        false-tracked 0 -> 1 %), and again after a BA moved the landmarks it leaves out with their keyframe
+        (:func:`advslam.slam.ba.apply`): xfeat/full, seeds 0-2, 0.0287 / 0.0287 / 0.0285 -> 0.0404 / 0.0404 /
+        0.0392 m, false-tracked 0 -> 2.0-2.5 %. Why is open (see the closing notes)."""
         corr = self._collect(smap)
         if not (self.global_ba and self.stats.accepted):
             return corr.to_hook() if corr is not None else None

@@ -199,7 +199,7 @@ class FrameRecord:
     n_inliers: int = 0  #: inliers of the final feature pose (the local-map stage when it ran)
     n_motion_inliers: int = 0  #: inliers of the motion-model stage (local-map tracking)
     n_ref_inliers: int = 0  #: PnP inliers against the reference keyframe (its fallback, or the vo tracker)
-    rmse_px: float = float("nan")  #: RMS reprojection error of the final inliers
+    rmse_px: float = float("nan")  #: RMS reprojection error of the final inliers, in keypoint sigmas (px at sigma 1)
     motion_dt: float = float("nan")  #: feature pose vs the motion model's prediction (m), NaN: no prediction
     motion_dr: float = float("nan")  #: the same in rotation (deg)
     t_features: float = 0.0
@@ -488,7 +488,8 @@ class Slam:
         if len(i_kp) < 6:
             return None, {}
         t = time.perf_counter()
-        fit = optimize_pose(self.camera, T, P[i_lm], uv[i_kp], z[i_kp], rounds=c.pose_rounds)
+        fit = optimize_pose(self.camera, T, P[i_lm], uv[i_kp], z[i_kp], rounds=c.pose_rounds,
+                            sigma_px=feats.sigmas(i_kp))
         rec.t_pnp += time.perf_counter() - t
         rec.work += fit.iterations
         matches = {int(i_kp[k]): int(ids[i_lm[k]]) for k in fit.inliers}

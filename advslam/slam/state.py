@@ -13,10 +13,11 @@ converged (fitness) and how far apart the two pose estimates are. Rules, in orde
    10 deg) leave room for the tracker's own noise, which the prediction carries about three times (two
    poses in the velocity, one now): on fr1_rpy about 1 cm per pose. Checked only when there is a
    prediction (the last two frames tracked; not right after initialisation or relocalisation). Also LOST:
-   an inlier RMS reprojection error above ``max_rmse_px``. The inlier gate is the 3-dof 95 % chi-square
-   (7.8 px^2 at sigma 1 px), so inliers of a true pose have about 1 px RMS per component and inliers that
-   merely fill the gate about 1.25 px; the default 1.5 px only catches fits whose inliers sit at the gate's
-   edge, e.g. a pose that slid into a wrong basin.
+   an inlier RMS reprojection error above ``max_rmse_px``, counted in each keypoint's sigma (its pyramid
+   level's scale factor, as ORB-SLAM2 weights observations; 1 px for the single-scale CNN front ends). The
+   inlier gate is the 3-dof 95 % chi-square (7.8 sigma^2), so inliers of a true pose have about 1 sigma RMS
+   per component and inliers that merely fill the gate about 1.25; the default 1.5 only catches fits whose
+   inliers sit at the gate's edge, e.g. a pose that slid into a wrong basin.
 2. **Strong features** (``n_inliers >= min_inliers``, ORB-SLAM2's 30; ``reloc_inliers``, its 50, while
    ``recently_relocalized``: for about a second after a relocalisation): TRACKED. The pose is the odometry's
    refinement when it converged and agrees with the features (within ``max_dt`` m and ``max_dr`` deg), else

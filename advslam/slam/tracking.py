@@ -9,8 +9,10 @@ holds two or three on average), so only nearby pairs are ever compared.
 
 :func:`optimize_pose` is ORB-SLAM2's ``Optimizer::PoseOptimization`` with scipy's robust least squares: the
 stereo reprojection error of RGB-D observations (``u``, ``v`` and the virtual right coordinate
-``u - bf / z``, as in :mod:`advslam.slam.ba`), a Huber kernel at the 95 % chi-square gate, and rounds that
-reclassify every correspondence as inlier or outlier by that gate and re-optimise on the inliers.
+``u - bf / z``, as in :mod:`advslam.slam.ba`), each in units of its keypoint's sigma (the pyramid level's scale
+factor: ORB's 1.2 ** octave; 1 px for single-scale front ends), a Huber kernel at the 95 % chi-square gate,
+and rounds that reclassify every correspondence as inlier or outlier by that gate and re-optimise on the
+inliers.
 """
 
 from __future__ import annotations
@@ -129,16 +131,21 @@ def _jacobian(x: np.ndarray, pc0: np.ndarray, stereo: np.ndarray, K: tuple) -> n
 
 
 def optimize_pose(camera: Camera, T_wc: np.ndarray, points: np.ndarray, uv: np.ndarray, z: np.ndarray,
-                  rounds: int = 2, max_nfev: int = 10, sigma_px: float = 1.0) -> PoseFit:
+                  rounds: int = 2, max_nfev: int = 10, sigma_px: float | np.ndarray = 1.0) -> PoseFit:
     """Motion-only refinement of ``T_wc`` from world ``points`` seen at undistorted pixels ``uv`` with depth
     ``z`` (0: none). Each round optimises the current inliers with a Huber loss (scipy ``least_squares``,
     trust-region reflective, left-multiplied rotation-vector/translation increments on ``T_cw``) and then
-    reclassifies all correspondences by the chi-square gate."""
+    reclassifies all correspondences by the chi-square gate. ``sigma_px``: the keypoints' pixel sigma, one
+    for all or one each (a pyramid level's scale factor): residuals are in sigmas, the gate scales with its
+    square, and ``rmse_px`` is in sigmas too (pixels when every sigma is 1)."""
     T_cw = np.linalg.inv(T_wc)
     pc0_all = points @ T_cw[:3, :3].T + T_cw[:3, 3]
     stereo = z > 0
     obs = np.column_stack([uv, np.where(stereo, uv[:, 0] - BF / np.where(stereo, z, 1.0), 0.0)])
-    gate = np.where(stereo, CHI2_STEREO, CHI2_MONO) * sigma_px ** 2
+    gate = np.where(stereo, CHI2_STEREO, CHI2_MONO) * np.asarray(sigma_px) ** 2
+    # One sigma per residual row (u, v, u_R) or per Jacobian row; a scalar stays a scalar.
+    per_kp = np.ndim(sigma_px) > 0
+    sig = np.asarray(sigma_px, np.float64)[:, None] if per_kp else sigma_px
     K = (camera.fx, camera.fy, camera.cx, camera.cy)
     inl = np.arange(len(points))
     x = np.zeros(6)
@@ -147,8 +154,10 @@ def optimize_pose(camera: Camera, T_wc: np.ndarray, points: np.ndarray, uv: np.n
         if len(inl) < 3:
             break
         pc0, ob, st = pc0_all[inl], obs[inl], stereo[inl]
-        sol = least_squares(lambda p: (_residuals(p, pc0, ob, st, K) / sigma_px).ravel(), x,
-                            jac=lambda p: _jacobian(p, pc0, st, K) / sigma_px, loss="huber",
+        s_r = sig[inl] if per_kp else sig
+        s_j = np.repeat(sig[inl], 3, axis=0) if per_kp else sig
+        sol = least_squares(lambda p: (_residuals(p, pc0, ob, st, K) / s_r).ravel(), x,
+                            jac=lambda p: _jacobian(p, pc0, st, K) / s_j, loss="huber",
                             f_scale=float(np.sqrt(CHI2_STEREO)), max_nfev=max_nfev, method="trf", x_scale=1.0)
         x, nfev = sol.x, nfev + int(sol.nfev)
         r = _residuals(x, pc0_all, obs, stereo, K)
@@ -158,7 +167,7 @@ def optimize_pose(camera: Camera, T_wc: np.ndarray, points: np.ndarray, uv: np.n
     D[:3, :3], D[:3, 3] = Rotation.from_rotvec(x[:3]).as_matrix(), x[3:]
     T_new = np.linalg.inv(D @ T_cw)
     if len(inl):
-        r = _residuals(x, pc0_all[inl], obs[inl], stereo[inl], K)
+        r = _residuals(x, pc0_all[inl], obs[inl], stereo[inl], K) / (sig[inl] if per_kp else sig)
         n_comp = 2 * len(inl) + int(stereo[inl].sum())
         rmse = float(np.sqrt((r ** 2).sum() / n_comp))
     else:
