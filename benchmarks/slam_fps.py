@@ -82,7 +82,8 @@ def main(argv: list[str] | None = None) -> int:
         out[name] = round(len(recs) / total, 2)
         prof = {k[2:]: 1000 * float(np.mean([getattr(r, k) for r in recs])) for k in STAGES}
         # Prefetched, the front end's time runs beside the tracker's and is not part of the frame's.
-        other = 1000 * total / len(recs) - sum(v for k, v in prof.items() if args.no_prefetch or k != "features")
+        tracking = sum(v for k, v in prof.items() if args.no_prefetch or k != "features")
+        other = 1000 * total / len(recs) - tracking
         tracked = sum(r.tracked for r in recs)
         mode = ("deterministic" if args.deterministic else "live") + f", {args.profile}" + \
             (", features in line" if args.no_prefetch else ", features a frame ahead")

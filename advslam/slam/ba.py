@@ -8,8 +8,9 @@ window to the map around it instead of to whichever keyframe happened to be olde
 Each observation is one ``GenericStereoFactor3D``: the keypoint plus a virtual right-camera coordinate
 ``u_R = u_L - bf / z`` from its depth, which is how ORB-SLAM2 puts RGB-D depth into a reprojection error
 (one residual for the pixel, one that is in effect inverse depth), with its keypoint's sigma (the pyramid
-level's scale factor, ORB-SLAM2's invSigma2 weighting; 1 px for single-scale front ends). The loss is Huber. The oldest keyframe of
-the window is held (all but) fixed for gauge when no other keyframe observes its landmarks.
+level's scale factor, ORB-SLAM2's invSigma2 weighting; 1 px for single-scale front ends). The loss is
+Huber. The oldest keyframe of the window is held (all but) fixed for gauge when no other keyframe observes
+its landmarks.
 
 A run is three steps so that the optimisation can leave the tracking thread: :func:`build_problem` copies the
 window out of the map as plain arrays, :func:`solve` optimises them (GTSAM only, no map; picklable in and out)
