@@ -118,11 +118,11 @@ def test_interrupted_run_leaves_no_outputs(xyz_head, tmp_path, monkeypatch):
     real = pipeline.Slam.process
     calls = {"n": 0}
 
-    def crash(self, frame):
+    def crash(self, frame, extracted=None):
         calls["n"] += 1
         if calls["n"] == 5:
             raise KeyboardInterrupt
-        return real(self, frame)
+        return real(self, frame, extracted)
 
     monkeypatch.setattr(pipeline.Slam, "process", crash)
     out = tmp_path / "run"

@@ -70,7 +70,7 @@ def test_slam_cli_rerun_that_fails_keeps_the_previous_outputs(xyz_head, tmp_path
     assert main(argv) == 0
     before = {p.name: p.read_bytes() for p in out.iterdir()}
 
-    def crash(self, frame):
+    def crash(self, frame, extracted=None):
         raise pipeline.SlamError("injected failure")
 
     monkeypatch.setattr(pipeline.Slam, "process", crash)
