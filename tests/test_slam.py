@@ -113,7 +113,7 @@ def test_runs_are_bit_identical(head):
 @pytest.mark.parametrize("name", ["orb", "xfeat"])
 def test_features_a_frame_ahead_give_the_same_run(head, name):
     """``prefetch`` extracts frame i+1's features in a thread while frame i is tracked: the records and the
-    trajectory are the same bits as in line, and the per-frame time counts the wait, not the extraction."""
+    trajectory are the same bits as in line, and each record still has the front end's own time."""
     frames = head[:20]
     runs = {p: run_slam(frames, head.camera, SlamConfig(features=name), progress=False, prefetch=p)
             for p in (False, True)}

@@ -72,6 +72,11 @@ class BAProblem:
     max_iterations: int = 10
     n_fixed: int = 1  #: the first ``n_fixed`` poses are held (priors of 1e-6)
 
+    @property
+    def sigmas(self) -> np.ndarray:
+        """(k,) every observation's pixel sigma: the factors' noise and the outlier test's unit."""
+        return np.full(len(self.obs_lm), self.sigma_px) if self.obs_sigma is None else self.obs_sigma
+
 
 @dataclass
 class BASolution:
@@ -175,7 +180,6 @@ def solve(p: BAProblem) -> BASolution:
                                                            gtsam.noiseModel.Isotropic.Sigma(3, sigma))
         return noises[sigma]
 
-    sigmas = np.full(len(p.obs_lm), p.sigma_px) if p.obs_sigma is None else p.obs_sigma
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     for i, T in enumerate(p.poses):
@@ -185,7 +189,7 @@ def solve(p: BAProblem) -> BASolution:
         graph.add(gtsam.PriorFactorPose3(X(i), gtsam.Pose3(p.poses[i]), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
     for j, P in enumerate(p.points):
         values.insert(L(j), P)
-    for j, i, (u, v, z), sigma in zip(p.obs_lm, p.obs_kf, p.obs_uvz, sigmas):
+    for j, i, (u, v, z), sigma in zip(p.obs_lm, p.obs_kf, p.obs_uvz, p.sigmas):
         graph.add(gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(u, u - BF / z, v), noise(float(sigma)), X(int(i)),
                                               L(int(j)), K))
     params = gtsam.LevenbergMarquardtParams()
@@ -203,7 +207,8 @@ def solve(p: BAProblem) -> BASolution:
 def apply(smap, camera, p: BAProblem, s: BASolution, outlier_px: float = 4.0) -> BAStats:
     """Write the optimum into ``smap`` (the map must not have changed since :func:`build_problem`), move the
     landmarks the problem left out with their reference keyframe (:meth:`Map.move_keyframes`), and drop
-    the observations it still cannot explain: mismatches that survived RANSAC."""
+    the observations it still cannot explain (more than ``outlier_px`` sigmas off, pixels at sigma 1):
+    mismatches that survived RANSAC."""
     from advslam.slam.geometry import project
 
     # The landmarks left out of the problem (seen once in the window, or past max_landmarks) ride with their
@@ -215,13 +220,14 @@ def apply(smap, camera, p: BAProblem, s: BASolution, outlier_px: float = 4.0) ->
     for lid, P in zip(p.lm_ids, s.points):
         smap.landmarks[int(lid)].position = P
     n_out = 0
+    sigmas = p.sigmas
     for i, kid in enumerate(p.kf_ids):
         sel = p.obs_kf == i
         if not sel.any():
             continue
         uv, z = project(camera, s.poses[i], s.points[p.obs_lm[sel]])
         meas = p.obs_uvz[sel]
-        gate = outlier_px if p.obs_sigma is None else outlier_px * p.obs_sigma[sel]  # in sigmas, as the factors
+        gate = outlier_px * sigmas[sel]  # in sigmas, as the factors
         with np.errstate(divide="ignore", invalid="ignore"):
             bad = ~((z > 0) & (np.linalg.norm(uv - meas[:, :2], axis=1) < gate)
                     & (np.abs(BF / z - BF / meas[:, 2]) < gate))

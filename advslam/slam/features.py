@@ -208,7 +208,7 @@ class OrbExtractor(FeatureExtractor):
             return _empty(self.dim, True)
         octave = np.array([k.octave for k in kps], np.float64)
         return Features(np.array([k.pt for k in kps], np.float32), np.array([k.response for k in kps], np.float32),
-                        desc, (self.orb.getScaleFactor() ** octave).astype(np.float64))
+                        desc, self.orb.getScaleFactor() ** octave)
 
 
 #: The front-end names, in help order.

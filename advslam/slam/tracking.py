@@ -142,10 +142,9 @@ def optimize_pose(camera: Camera, T_wc: np.ndarray, points: np.ndarray, uv: np.n
     pc0_all = points @ T_cw[:3, :3].T + T_cw[:3, 3]
     stereo = z > 0
     obs = np.column_stack([uv, np.where(stereo, uv[:, 0] - BF / np.where(stereo, z, 1.0), 0.0)])
-    gate = np.where(stereo, CHI2_STEREO, CHI2_MONO) * np.asarray(sigma_px) ** 2
-    # One sigma per residual row (u, v, u_R) or per Jacobian row; a scalar stays a scalar.
-    per_kp = np.ndim(sigma_px) > 0
-    sig = np.asarray(sigma_px, np.float64)[:, None] if per_kp else sigma_px
+    # One sigma per correspondence (a scalar broadcast: dividing by 1.0 leaves every bit as it was).
+    sig = np.broadcast_to(np.asarray(sigma_px, np.float64), (len(points),))[:, None]
+    gate = np.where(stereo, CHI2_STEREO, CHI2_MONO) * sig[:, 0] ** 2
     K = (camera.fx, camera.fy, camera.cx, camera.cy)
     inl = np.arange(len(points))
     x = np.zeros(6)
@@ -154,8 +153,8 @@ def optimize_pose(camera: Camera, T_wc: np.ndarray, points: np.ndarray, uv: np.n
         if len(inl) < 3:
             break
         pc0, ob, st = pc0_all[inl], obs[inl], stereo[inl]
-        s_r = sig[inl] if per_kp else sig
-        s_j = np.repeat(sig[inl], 3, axis=0) if per_kp else sig
+        s_r = sig[inl]  # per residual row (u, v, u_R); the Jacobian has three rows per correspondence
+        s_j = np.repeat(s_r, 3, axis=0)
         sol = least_squares(lambda p: (_residuals(p, pc0, ob, st, K) / s_r).ravel(), x,
                             jac=lambda p: _jacobian(p, pc0, st, K) / s_j, loss="huber",
                             f_scale=float(np.sqrt(CHI2_STEREO)), max_nfev=max_nfev, method="trf", x_scale=1.0)
@@ -167,7 +166,7 @@ def optimize_pose(camera: Camera, T_wc: np.ndarray, points: np.ndarray, uv: np.n
     D[:3, :3], D[:3, 3] = Rotation.from_rotvec(x[:3]).as_matrix(), x[3:]
     T_new = np.linalg.inv(D @ T_cw)
     if len(inl):
-        r = _residuals(x, pc0_all[inl], obs[inl], stereo[inl], K) / (sig[inl] if per_kp else sig)
+        r = _residuals(x, pc0_all[inl], obs[inl], stereo[inl], K) / sig[inl]
         n_comp = 2 * len(inl) + int(stereo[inl].sum())
         rmse = float(np.sqrt((r ** 2).sum() / n_comp))
     else:
