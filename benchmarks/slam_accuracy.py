@@ -2,6 +2,7 @@
 
     python benchmarks/slam_accuracy.py [SEQ_DIR ...] [--features xfeat,orb] [--profiles full,orbslam2,vo]
                                        [--seed 0 [--seed 1 ...]] [--synth-frames 150] [--set KEY=VALUE ...]
+                                       [--ablation]
 
 Default sequences: the shared fr1_xyz head (150 frames) and fr1_rpy head (200 frames) under
 ``$ADVSLAM_SHARED/data/tum/``, and the synthetic sequence (``advslam.data.synth``, seed 0, rendered into the
@@ -12,6 +13,9 @@ each run also gives ``n_keyframes``, ``n_culled_keyframes`` and ``n_loop_correct
 each value is the list over seeds plus ``ate_mean`` / ``ate_spread_pct`` (max - min over the mean), the
 robustness goal of issue 10. ``--set`` overrides a :class:`SlamConfig` field for every run
 (an ablation: ``--set cull_keyframes=false``); values are read as JSON, else taken as strings.
+``--ablation`` runs the ladder of :data:`advslam.slam.profiles.ABLATION` instead of ``--profiles`` (odometry
+only, PnP only, PnP + odometry, + BA, + local map, + loop closure = ``full``); the JSON's third level is then
+the step.
 """
 
 from __future__ import annotations
@@ -60,7 +64,7 @@ def _overrides(pairs: list[str], ap) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     from advslam.data.tum import TumSequence
-    from advslam.slam.profiles import PROFILES
+    from advslam.slam.profiles import ABLATION, PROFILES
     from advslam.slam.run import run_slam
     from advslam.slam.pipeline import SlamConfig
 
@@ -71,8 +75,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, action="append", default=None, help="RANSAC seed (repeat for several)")
     ap.add_argument("--synth-frames", type=int, default=150)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a SlamConfig field")
+    ap.add_argument("--ablation", action="store_true", help="run the ablation ladder instead of --profiles")
     args = ap.parse_args(argv)
     overrides = _overrides(args.set, ap)
+    # (label, profile, switches): a profile's own defaults, or an ablation step's switches over ``full``.
+    variants = ([(step, "full", sw) for step, sw in ABLATION.items()] if args.ablation
+                else [(prof, prof, {}) for prof in args.profiles.split(",")])
     logging.basicConfig(level=logging.WARNING)
     seeds = args.seed or [0]
     out: dict = {}
@@ -81,17 +89,17 @@ def main(argv: list[str] | None = None) -> int:
         frames = list(seq)
         name = seq_dir.name
         for fe in args.features.split(","):
-            for prof in args.profiles.split(","):
+            for label, prof, switches in variants:
                 runs = []
                 for seed in seeds:
-                    cfg = SlamConfig(features=fe, profile=prof, seed=seed, **overrides)
+                    cfg = SlamConfig(features=fe, profile=prof, seed=seed, **{**switches, **overrides})
                     res = run_slam(frames, seq.camera, cfg, gt_path=seq.groundtruth_path, progress=False,
                                    prefetch=True)
                     m = {k: float(res.metrics[k]) for k in METRICS}
                     m.update(n_keyframes=res.n_keyframes, n_culled_keyframes=res.n_culled_keyframes,
                              n_loop_corrections=res.n_loop_corrections)
                     runs.append(m)
-                    print(f"{name} {fe} {prof} seed={seed}: " + " ".join(f"{k}={v:.4f}" for k, v in m.items()),
+                    print(f"{name} {fe} {label} seed={seed}: " + " ".join(f"{k}={v:.4f}" for k, v in m.items()),
                           file=sys.stderr, flush=True)
                 if len(runs) == 1:
                     entry = runs[0]
@@ -99,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
                     entry = {k: [r[k] for r in runs] for k in runs[0]}
                     ate = np.array(entry["ate_rmse_se3_m"])
                     entry.update(ate_mean=float(ate.mean()), ate_spread_pct=float(100 * np.ptp(ate) / ate.mean()))
-                out.setdefault(name, {}).setdefault(fe, {})[prof] = entry
+                out.setdefault(name, {}).setdefault(fe, {})[label] = entry
     print(json.dumps(out))
     return 0
 

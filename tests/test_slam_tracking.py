@@ -12,7 +12,7 @@ from advslam.data.synth import SYNTH_CAMERA as CAM
 from advslam.errors import SlamError
 from advslam.slam.geometry import pose_delta, project
 from advslam.slam.pipeline import Slam, SlamConfig
-from advslam.slam.profiles import PROFILES, SWITCHES
+from advslam.slam.profiles import ABLATION, PROFILES, SWITCHES
 from advslam.slam.run import run_slam
 from advslam.slam.tracking import optimize_pose, search_by_projection
 
@@ -90,6 +90,18 @@ def test_profiles_set_defaults_and_switches_override():
     assert SlamConfig(features="orb", profile="full", use_ba=False).use_ba is False
     with pytest.raises(SlamError, match="unknown SLAM profile 'gcnslam'"):
         SlamConfig(profile="gcnslam")
+
+
+def test_the_ablation_ladder_adds_parts_one_step_at_a_time_up_to_full():
+    steps = list(ABLATION.values())
+    assert list(ABLATION)[:2] == ["odometry", "pnp"] and not steps[0]["use_pnp"] and not steps[1]["use_odometry"]
+    for before, after in zip(steps[1:], steps[2:]):  # past PnP only, every step turns parts on, none off
+        added = {k for k in after if after[k] != before[k]}
+        assert added and all(after[k] for k in added), (before, after)
+    assert steps[-1] == {"use_pnp": True, **PROFILES["full"]}
+    for switches in steps:  # each step is a config the pipeline accepts, with exactly the step's switches
+        cfg = SlamConfig(features="orb", **switches)
+        assert {k: getattr(cfg, k) for k in switches} == switches
 
 
 @pytest.fixture(scope="module")

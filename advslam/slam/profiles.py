@@ -11,6 +11,9 @@ explicitly (the ablations, e.g. ``use_ba=False``) overrides it. This registry is
 - ``vo``: frame-to-keyframe tracking (the reference keyframe's landmarks only, PnP-RANSAC, dense refinement),
   no BA, no loop closure and no relocalisation: after a loss it only resumes against the last keyframe.
   The fragile end of the scale.
+
+:data:`ABLATION` is the ladder issue 10 asks to measure (``benchmarks/slam_accuracy.py --ablation``): from
+the dense odometry alone, one part added a step, up to ``full``.
 """
 
 from __future__ import annotations
@@ -26,3 +29,27 @@ PROFILES: dict[str, dict[str, bool]] = {
                use_loop_closure=False),
 }
 SWITCHES = tuple(PROFILES["full"])
+
+
+def _ladder(start: dict[str, bool], *steps: tuple[str, dict[str, bool]]) -> dict[str, dict[str, bool]]:
+    """Each step's switches: the step before's, updated by what the step adds."""
+    out, cur = {}, dict(start)
+    for name, adds in steps:
+        cur = {**cur, **adds}
+        out[name] = cur
+    return out
+
+
+#: The ablation ladder, each step one part more than the one before: step -> every switch (``use_pnp``
+#: included, which no profile turns off). Relocalisation joins with the local map, as both are ORB-SLAM2's
+#: Tracking against the map; the last step is the ``full`` profile.
+ABLATION: dict[str, dict[str, bool]] = _ladder(
+    dict(use_pnp=False, use_odometry=True, use_ba=False, use_local_map=False, use_relocalization=False,
+         use_loop_closure=False),
+    ("odometry", {}),
+    ("pnp", dict(use_pnp=True, use_odometry=False)),
+    ("pnp+odometry", dict(use_odometry=True)),
+    ("+ba", dict(use_ba=True)),
+    ("+local_map", dict(use_local_map=True, use_relocalization=True)),
+    ("+loop_closure", dict(use_loop_closure=True)),
+)
