@@ -87,7 +87,7 @@ def _run(views: list[View], camera, features: str, drift: float, closer: LoopClo
                       landmark_ids=np.full(len(feats), -1, np.int64))
         smap.add_keyframe(kf)
         if n:
-            ids, P, D = smap.local_landmarks(smap.keyframes[-4:-1])
+            ids, P, D, _ = smap.local_landmarks(smap.keyframes[-4:-1])
             iq, il = match_descriptors(feats.descriptors, D)
             iq, il = iq[z[iq] > 0], il[z[iq] > 0]
             near = np.linalg.norm(transform(T, backproject(camera, uv[iq], z[iq])) - P[il], axis=1) < 0.05

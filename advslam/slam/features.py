@@ -37,6 +37,9 @@ class Features:
     #: square is ORB-SLAM2's mvLevelSigma2, which weights each observation and scales its inlier gate). None:
     #: 1 px for every keypoint (the single-scale CNN front ends)
     sigma: np.ndarray | None = None
+    #: (scale factor, levels) of a multi-scale front end's pyramid (ORB: 1.2, 8), which bounds the level a map
+    #: point can be predicted at and the one-level search window around it; None: single-scale
+    pyramid: tuple[float, int] | None = None
 
     def __len__(self) -> int:
         return len(self.keypoints)
@@ -51,7 +54,7 @@ class Features:
 
     def subset(self, idx: np.ndarray) -> "Features":
         return Features(self.keypoints[idx], self.scores[idx], self.descriptors[idx],
-                        None if self.sigma is None else self.sigma[idx])
+                        None if self.sigma is None else self.sigma[idx], self.pyramid)
 
 
 def _empty(dim: int, binary: bool) -> Features:
@@ -207,8 +210,9 @@ class OrbExtractor(FeatureExtractor):
         if desc is None or not kps:
             return _empty(self.dim, True)
         octave = np.array([k.octave for k in kps], np.float64)
+        factor = self.orb.getScaleFactor()
         return Features(np.array([k.pt for k in kps], np.float32), np.array([k.response for k in kps], np.float32),
-                        desc, self.orb.getScaleFactor() ** octave)
+                        desc, factor ** octave, (factor, self.orb.getNLevels()))
 
 
 #: The front-end names, in help order.

@@ -47,6 +47,9 @@ class Landmark:
     visible: int = 0  #: tracked frames into whose image it projected (local-map tracking)
     found: int = 0  #: of those, frames where it was an inlier of the pose
     created_kf: int = 0  #: the keyframe that created it
+    #: the creating keypoint's sigma x its depth: the pyramid scale it would have at 1 m, so at depth d it is
+    #: predicted at sigma scale / d (ORB-SLAM2's PredictScale). NaN: a single-scale front end
+    scale: float = float("nan")
 
 
 class Map:
@@ -122,10 +125,11 @@ class Map:
             if M is not None:
                 lm.position = M[:3, :3] @ lm.position + M[:3, 3]
 
-    def add_landmark(self, position: np.ndarray, descriptor: np.ndarray, kf: Keyframe, kp: int) -> int:
+    def add_landmark(self, position: np.ndarray, descriptor: np.ndarray, kf: Keyframe, kp: int,
+                     scale: float = float("nan")) -> int:
         lid = self._next_landmark
         self._next_landmark += 1
-        self.landmarks[lid] = Landmark(lid, position, descriptor, {kf.id: kp}, created_kf=kf.id)
+        self.landmarks[lid] = Landmark(lid, position, descriptor, {kf.id: kp}, created_kf=kf.id, scale=scale)
         kf.landmark_ids[kp] = lid
         return lid
 
@@ -208,14 +212,14 @@ class Map:
         best = sorted(counts, key=lambda k: (-counts[k], -k))[: max(n - 1, 0)]
         return [ref] + [self._keyframes[k] for k in best]
 
-    def local_landmarks(self, kfs: list[Keyframe]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Ids, world positions and descriptors of the landmarks the keyframes observe (deduplicated)."""
+    def local_landmarks(self, kfs: list[Keyframe]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Ids, world positions, descriptors and scales of the landmarks the keyframes observe (deduplicated)."""
         all_ids = np.concatenate([kf.landmark_ids[kf.landmark_ids >= 0] for kf in kfs])
         _, first = np.unique(all_ids, return_index=True)
         ids = [int(i) for i in all_ids[np.sort(first)]]  # first-seen order, as the keyframes list them
         if not ids:
             return np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, kfs[0].features.descriptors.shape[1]),
-                                                                    kfs[0].features.descriptors.dtype)
+                                                                    kfs[0].features.descriptors.dtype), np.zeros(0)
         lms = [self.landmarks[i] for i in ids]
         return (np.asarray(ids, np.int64), np.stack([lm.position for lm in lms]),
-                np.stack([lm.descriptor for lm in lms]))
+                np.stack([lm.descriptor for lm in lms]), np.array([lm.scale for lm in lms]))

@@ -82,7 +82,8 @@ class SlamConfig:
     use_local_map: bool | None = None  #: ORB-SLAM2 local-map tracking; False: PnP against the reference keyframe
     use_relocalization: bool | None = None  #: False: after a loss only resume against the last keyframe
     use_loop_closure: bool | None = None  #: bag-of-words loop closure (advslam.slam.loop), or the closer given to Slam
-    # local-map tracking (ORB-SLAM2's Tracking::TrackWithMotionModel / TrackLocalMap, RGB-D values)
+    # local-map tracking (ORB-SLAM2's Tracking::TrackWithMotionModel / TrackLocalMap, RGB-D values); for a
+    # multi-scale front end (ORB) each radius is times the sigma of the map point's predicted pyramid level
     search_radius_px: float = 15.0  #: guided search around the motion model's prediction, doubled if too few
     local_radius_px: float = 10.0  #: the second search from the pose found (ORB-SLAM2: th 3 x 2.5-4 px)
     reloc_radius_px: float = 15.0  #: the local-map search right after a relocalisation
@@ -475,13 +476,13 @@ class Slam:
         c = self.config
         return max_descriptor_distance(feats.binary, c.max_hamming, c.min_similarity)
 
-    def _guided(self, rec, T: np.ndarray, ids, P, D, feats, uv, z, tree, radius: float):
+    def _guided(self, rec, T: np.ndarray, ids, P, D, S, feats, uv, z, tree, radius: float):
         """Search the map points ``(ids, P, D)`` around their projection into ``T`` and optimise the pose on
         the matches: ``(fit, matches {keypoint: landmark id})``, fit None when too few matched."""
         c = self.config
         t = time.perf_counter()
         i_kp, i_lm, _ = search_by_projection(self.camera, T, P, D, tree, feats.descriptors, radius,
-                                                   c.ratio, self._max_distance(feats))
+                                             c.ratio, self._max_distance(feats), S, feats.sigma, feats.pyramid)
         rec.t_matching += time.perf_counter() - t
         rec.n_matches = max(rec.n_matches, len(i_kp))
         rec.work += len(i_kp)
@@ -504,31 +505,31 @@ class Slam:
         costs one RANSAC on the rare weak frame), and the stage with more inliers wins. ``(T_wc, matches,
         fit)``; T_wc None when no stage found a pose."""
         c = self.config
-        ids, P, D = self._local_map(self.ref)
+        ids, P, D, S = self._local_map(self.ref)
         tree = self._kp_tree(uv)
 
         def n(f):
             return 0 if f is None else len(f.inliers)
 
-        fit, matches = self._guided(rec, T_pred, ids, P, D, feats, uv, z, tree, c.search_radius_px)
+        fit, matches = self._guided(rec, T_pred, ids, P, D, S, feats, uv, z, tree, c.search_radius_px)
         first_ok = n(fit) >= c.min_motion_matches
         if not first_ok:
-            fit2, m2 = self._guided(rec, T_pred, ids, P, D, feats, uv, z, tree, 2 * c.search_radius_px)
+            fit2, m2 = self._guided(rec, T_pred, ids, P, D, S, feats, uv, z, tree, 2 * c.search_radius_px)
             if n(fit2) > n(fit):
                 fit, matches = fit2, m2
         rec.n_motion_inliers = n(fit)
         if n(fit) < c.min_motion_inliers:
             fit, matches = None, {}
         elif not first_ok:
-            fit2, m2 = self._guided(rec, fit.T_wc, ids, P, D, feats, uv, z, tree, radius_last)
+            fit2, m2 = self._guided(rec, fit.T_wc, ids, P, D, S, feats, uv, z, tree, radius_last)
             if n(fit2) >= n(fit):
                 fit, matches = fit2, m2
         if n(fit) < strong:
-            rids, rP, rD = self.map.local_landmarks([self.ref])
+            rids, rP, rD, _ = self.map.local_landmarks([self.ref])
             pnp, m = self._pnp_against(feats, uv, rids, rP, rD, rec)
             rec.n_ref_inliers = len(m)
             if pnp.ok:
-                fit2, m2 = self._guided(rec, pnp.T_wc, ids, P, D, feats, uv, z, tree, radius_last)
+                fit2, m2 = self._guided(rec, pnp.T_wc, ids, P, D, S, feats, uv, z, tree, radius_last)
                 if n(fit2) > n(fit):
                     fit, matches = fit2, m2
         if fit is None:
@@ -561,7 +562,7 @@ class Slam:
             if fit is not None:
                 rec.rmse_px = fit.rmse_px
         elif c.use_pnp:  # frame-to-keyframe (vo): the reference keyframe's landmarks
-            ids, P, D = self.map.local_landmarks([ref])
+            ids, P, D, _ = self.map.local_landmarks([ref])
             pnp, matches = self._pnp_against(feats, uv, ids, P, D, rec)
             rec.n_ref_inliers = len(matches)
             T_feat = pnp.T_wc if pnp.ok else None
@@ -623,7 +624,8 @@ class Slam:
         if len(new):
             pts = transform(T, backproject(self.camera, uv[new], z[new]))
             for kp, p in zip(new, pts):
-                self.map.add_landmark(p, feats.descriptors[kp], kf, int(kp))
+                self.map.add_landmark(p, feats.descriptors[kp], kf, int(kp),
+                                      float("nan") if feats.sigma is None else float(feats.sigma[kp] * z[kp]))
         rec.keyframe = True
         if c.cull_landmarks and c.use_local_map:  # no BA in flight here: the worker's problem names landmarks
             self.map.cull_landmarks(kf.id)
@@ -699,24 +701,26 @@ class Slam:
         from advslam.slam.geometry import project
         from advslam.slam.tracking import CHI2_STEREO
 
-        ids, P, D = self._local_map(self.ref)
+        ids, P, D, S = self._local_map(self.ref)
         seen = set(kf.landmark_ids[kf.landmark_ids >= 0].tolist())
         keep = np.array([int(i) not in seen and int(i) in self.map.landmarks for i in ids], bool)
         free = np.flatnonzero((kf.landmark_ids < 0) & (kf.z > 0))
         if not keep.any() or not len(free):
             return 0
-        ids, P, D = ids[keep], P[keep], D[keep]
+        ids, P, D, S = ids[keep], P[keep], D[keep], S[keep]
         c = self.config
+        sig = kf.features.sigma
         i_kp, i_lm, _ = search_by_projection(self.camera, kf.T_wc, P, D, self._kp_tree(kf.uv[free]),
                                              kf.features.descriptors[free], 3.0, c.ratio,
-                                             self._max_distance(kf.features))
+                                             self._max_distance(kf.features), S, None if sig is None else sig[free],
+                                             kf.features.pyramid)
         if not len(i_kp):
             return 0
         kp = free[i_kp]
         uv, zc = project(self.camera, kf.T_wc, P[i_lm])
         with np.errstate(divide="ignore", invalid="ignore"):
             e2 = ((uv - kf.uv[kp]) ** 2).sum(axis=1) + (BF / zc - BF / kf.z[kp]) ** 2
-        ok = np.flatnonzero(e2 < CHI2_STEREO)
+        ok = np.flatnonzero(e2 < CHI2_STEREO * np.asarray(kf.features.sigmas(kp)) ** 2)
         for k in ok:
             self.map.observe(int(ids[i_lm[k]]), kf, int(kp[k]))
         return len(ok)
@@ -790,8 +794,8 @@ class Slam:
         T = None
         if kf is not None and len(matches) >= c.reloc_min_inliers:
             if c.use_local_map:
-                lids, lP, lD = self._local_map(kf)
-                fit, matches = self._guided(rec, pnp.T_wc, lids, lP, lD, feats, uv, z, self._kp_tree(uv),
+                lids, lP, lD, lS = self._local_map(kf)
+                fit, matches = self._guided(rec, pnp.T_wc, lids, lP, lD, lS, feats, uv, z, self._kp_tree(uv),
                                             c.reloc_radius_px)
                 if fit is not None:
                     T, rec.rmse_px = fit.T_wc, fit.rmse_px

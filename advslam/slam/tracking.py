@@ -5,7 +5,8 @@ within a search radius of its projection (descriptor distance + ratio test among
 landmark per keypoint), the way ORB-SLAM2's ``ORBmatcher::SearchByProjection`` does. The candidates are the
 :data:`MAX_CANDIDATES` nearest keypoints inside the radius, from scipy's KD-tree in one vectorised query (all
 of them, as ORB-SLAM2 takes, would need a ragged per-point list; at ~1000 keypoints per frame a 15 px circle
-holds two or three on average), so only nearby pairs are ever compared.
+holds two or three on average), so only nearby pairs are ever compared. For ORB's pyramid the radius and the
+candidates follow each map point's predicted level, as in ORB-SLAM2.
 
 :func:`optimize_pose` is ORB-SLAM2's ``Optimizer::PoseOptimization`` with scipy's robust least squares: the
 stereo reprojection error of RGB-D observations (``u``, ``v`` and the virtual right coordinate
@@ -53,8 +54,16 @@ def max_descriptor_distance(binary: bool, max_hamming: int, min_similarity: floa
 
 def search_by_projection(camera: Camera, T_wc: np.ndarray, points: np.ndarray, descriptors: np.ndarray,
                          kp_tree: cKDTree, kp_descriptors: np.ndarray, radius: float, ratio: float,
-                         max_distance: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                         max_distance: float, scales: np.ndarray | None = None,
+                         kp_sigma: np.ndarray | None = None, pyramid: tuple[float, int] | None = None,
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Match map points to keypoints near their projection into ``T_wc``.
+
+    A multi-scale front end (``pyramid``: its scale factor and levels; ``kp_sigma``: each keypoint's level
+    sigma; ``scales``: each map point's sigma at 1 m, NaN where unknown) searches as ORB-SLAM2's
+    ``SearchByProjection`` does: a map point at depth z is predicted at sigma ``scales / z`` (clipped to the
+    pyramid), its radius is ``radius`` times that sigma, and only keypoints within one level of the
+    prediction are candidates. Without ``pyramid``, every map point searches ``radius`` among all keypoints.
 
     Returns ``(i_kp, i_lm, visible)``: matched keypoint and map-point indices, and the mask of map points
     that project inside the image in front of the camera (ORB-SLAM2's "visible" count for point culling).
@@ -69,9 +78,22 @@ def search_by_projection(camera: Camera, T_wc: np.ndarray, points: np.ndarray, d
     if not len(vis):
         return empty, empty, visible
     k = min(MAX_CANDIDATES, kp_tree.n)
-    px, idx = kp_tree.query(uv[vis], k=k, distance_upper_bound=radius)
-    px, idx = px.reshape(len(vis), k), idx.reshape(len(vis), k)
-    ok = np.isfinite(px)
+    if pyramid is None:
+        px, idx = kp_tree.query(uv[vis], k=k, distance_upper_bound=radius)
+        px, idx = px.reshape(len(vis), k), idx.reshape(len(vis), k)
+        ok = np.isfinite(px)
+    else:
+        factor, levels = pyramid
+        pred = scales[vis] / z[vis]
+        known = np.isfinite(pred)
+        pred = np.clip(np.where(known, pred, 1.0), 1.0, factor ** (levels - 1))
+        r = radius * pred
+        px, idx = kp_tree.query(uv[vis], k=k, distance_upper_bound=float(r.max()))
+        px, idx = px.reshape(len(vis), k), idx.reshape(len(vis), k)
+        # Missing neighbours come back as index n: clip it for the lookup (px is inf there). The window is
+        # ORB-SLAM2's one level either side of the predicted level, here for a prediction left unrounded.
+        level_gap = np.abs(np.log(kp_sigma[np.minimum(idx, len(kp_sigma) - 1)] / pred[:, None])) / np.log(factor)
+        ok = np.isfinite(px) & (px <= r[:, None]) & (~known[:, None] | (level_gap <= 1.5))
     if not ok.any():
         return empty, empty, visible
     lm = np.repeat(vis, k).reshape(len(vis), k)[ok]
