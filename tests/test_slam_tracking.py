@@ -81,29 +81,29 @@ def test_guided_search_matches_near_the_projection_only():
     assert len(search_by_projection(CAM, T_off, P, D, tree, kp_d, 5.0, 0.9, 64)[0]) < 10
 
 
-
 def test_guided_search_predicts_each_map_points_pyramid_level():
-    """ORB-SLAM2's SearchByProjection for a multi-scale front end: a map point seen at level 3 from 1 m is
-    predicted at level 3 - log_1.2(z) from depth z, searched in the radius times that level's sigma, and
-    matched only to keypoints within one level of it; NaN scales search as a single-scale front end."""
+    """ORB-SLAM2's SearchByProjection for a multi-scale front end: a map point of sigma s at 1 m is predicted
+    at level ceil(log_1.2(s / z)) from depth z, searched in the radius times that level's scale, and matched
+    only to keypoints of that level or the one below; NaN scales search as a single-scale front end."""
     rng, P, T, uv, z = _scene(n=300, seed=2)
     keep = (z > 0) & (uv[:, 0] >= 30) & (uv[:, 0] < CAM.width - 30) & (uv[:, 1] >= 30) & (uv[:, 1] < CAM.height - 30)
     P, uv, z = P[keep], uv[keep], z[keep]
     D = rng.integers(0, 256, (len(P), 32), dtype=np.uint8)
     pyramid = (1.2, 8)
-    pred = np.full(len(P), 1.2 ** 4)  # every map point predicted at level 4 (sigma 2.07)
-    scales = pred * z
+    scales = 1.2 ** 4 * z  # every map point predicted at level 4 (scale 2.07) from where it is seen
     offset = np.array([20.0, 0.0])  # beyond a 10 px radius, inside 10 x 2.07
 
-    def search(kp_sigma, sc=scales, pyr=pyramid):
+    def search(level, sc=scales, pyr=pyramid):
+        kp_sigma = np.full(len(P), 1.2 ** level)
         return search_by_projection(CAM, T, P, D, cKDTree(uv + offset), D, 10.0, 0.9, 64, sc, kp_sigma, pyr)
 
-    same = search(np.full(len(P), 1.2 ** 4))
+    same = search(4)
     assert len(same[0]) >= 0.95 * len(P) and (same[0] == same[1]).all()  # found at 20 px: the scaled radius
-    assert len(search(np.full(len(P), 1.2 ** 5))[0]) == len(same[0])  # one level off: still a candidate
-    assert len(search(np.full(len(P), 1.2 ** 6))[0]) == 0  # two levels off: not
-    assert len(search(np.full(len(P), 1.2 ** 6), sc=np.full(len(P), np.nan))[0]) == 0  # unknown: 10 px
-    assert len(search(np.full(len(P), 1.2 ** 6), pyr=None)[0]) == 0  # single-scale: 10 px, every level
+    assert len(search(3)[0]) == len(same[0])  # the level below: still a candidate
+    assert len(search(5)[0]) == len(search(2)[0]) == 0  # above, or two below: not
+    assert len(search(6, sc=np.full(len(P), np.nan))[0]) == 0  # unknown scale: the plain 10 px
+    assert len(search(4, pyr=None)[0]) == 0  # single-scale: 10 px, every level
+
 
 def test_profiles_set_defaults_and_switches_override():
     assert set(PROFILES) == {"full", "orbslam2", "vo"}

@@ -37,8 +37,8 @@ class Features:
     #: square is ORB-SLAM2's mvLevelSigma2, which weights each observation and scales its inlier gate). None:
     #: 1 px for every keypoint (the single-scale CNN front ends)
     sigma: np.ndarray | None = None
-    #: (scale factor, levels) of a multi-scale front end's pyramid (ORB: 1.2, 8), which bounds the level a map
-    #: point can be predicted at and the one-level search window around it; None: single-scale
+    #: (scale factor, levels) of a multi-scale front end's pyramid (ORB: 1.2, 8): the levels a map point can be
+    #: predicted at, and the scale of each level's search radius; None: single-scale
     pyramid: tuple[float, int] | None = None
 
     def __len__(self) -> int:

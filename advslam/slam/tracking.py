@@ -61,9 +61,11 @@ def search_by_projection(camera: Camera, T_wc: np.ndarray, points: np.ndarray, d
 
     A multi-scale front end (``pyramid``: its scale factor and levels; ``kp_sigma``: each keypoint's level
     sigma; ``scales``: each map point's sigma at 1 m, NaN where unknown) searches as ORB-SLAM2's
-    ``SearchByProjection`` does: a map point at depth z is predicted at sigma ``scales / z`` (clipped to the
-    pyramid), its radius is ``radius`` times that sigma, and only keypoints within one level of the
-    prediction are candidates. Without ``pyramid``, every map point searches ``radius`` among all keypoints.
+    ``SearchByProjection`` does: a map point at depth z is predicted at level ``n = ceil(log_f(scales / z))``
+    (``MapPoint::PredictScale``, clipped to the pyramid), searches ``radius`` times that level's scale factor,
+    takes only keypoints of levels ``n - 1`` and ``n``, and applies the ratio test only when the two best
+    candidates share a level. Not carried over: the viewing-angle radius factor and the distance-range
+    (frustum) test. Without ``pyramid``, every map point searches ``radius`` among all keypoints.
 
     Returns ``(i_kp, i_lm, visible)``: matched keypoint and map-point indices, and the mask of map points
     that project inside the image in front of the camera (ORB-SLAM2's "visible" count for point culling).
@@ -77,23 +79,26 @@ def search_by_projection(camera: Camera, T_wc: np.ndarray, points: np.ndarray, d
     vis = np.flatnonzero(visible)
     if not len(vis):
         return empty, empty, visible
-    k = min(MAX_CANDIDATES, kp_tree.n)
     if pyramid is None:
+        k = min(MAX_CANDIDATES, kp_tree.n)
         px, idx = kp_tree.query(uv[vis], k=k, distance_upper_bound=radius)
         px, idx = px.reshape(len(vis), k), idx.reshape(len(vis), k)
         ok = np.isfinite(px)
+        kp_level = np.zeros(kp_tree.n, np.int64)
     else:
         factor, levels = pyramid
-        pred = scales[vis] / z[vis]
-        known = np.isfinite(pred)
-        pred = np.clip(np.where(known, pred, 1.0), 1.0, factor ** (levels - 1))
-        r = radius * pred
+        x = np.log(scales[vis] / z[vis]) / np.log(factor)
+        known = np.isfinite(x)
+        # ceil as PredictScale, less a hair: a point seen at the depth that created it keeps its own level.
+        n = np.clip(np.ceil(np.where(known, x, 0.0) - 1e-6), 0, levels - 1)
+        r = radius * factor ** n
+        # Enough neighbours that the level window leaves MAX_CANDIDATES of the two levels it takes.
+        k = min(MAX_CANDIDATES * levels, kp_tree.n)
         px, idx = kp_tree.query(uv[vis], k=k, distance_upper_bound=float(r.max()))
         px, idx = px.reshape(len(vis), k), idx.reshape(len(vis), k)
-        # Missing neighbours come back as index n: clip it for the lookup (px is inf there). The window is
-        # ORB-SLAM2's one level either side of the predicted level, here for a prediction left unrounded.
-        level_gap = np.abs(np.log(kp_sigma[np.minimum(idx, len(kp_sigma) - 1)] / pred[:, None])) / np.log(factor)
-        ok = np.isfinite(px) & (px <= r[:, None]) & (~known[:, None] | (level_gap <= 1.5))
+        kp_level = np.rint(np.log(kp_sigma) / np.log(factor)).astype(np.int64)
+        lvl = kp_level[np.minimum(idx, kp_tree.n - 1)]  # missing neighbours come back as index n (px inf)
+        ok = np.isfinite(px) & (px <= r[:, None]) & (~known[:, None] | ((lvl >= n[:, None] - 1) & (lvl <= n[:, None])))
     if not ok.any():
         return empty, empty, visible
     lm = np.repeat(vis, k).reshape(len(vis), k)[ok]
@@ -103,8 +108,9 @@ def search_by_projection(camera: Camera, T_wc: np.ndarray, points: np.ndarray, d
     order = np.lexsort((kp, dist, lm))
     lm, kp, dist = lm[order], kp[order], dist[order]
     first = np.flatnonzero(np.r_[True, lm[1:] != lm[:-1]])
-    has_second = np.r_[first[1:] - first[:-1] > 1, len(lm) - first[-1] > 1]
-    second = np.where(has_second, dist[np.minimum(first + 1, len(dist) - 1)], np.inf)
+    nxt = np.minimum(first + 1, len(dist) - 1)
+    has_second = np.r_[first[1:] - first[:-1] > 1, len(lm) - first[-1] > 1] & (kp_level[kp[nxt]] == kp_level[kp[first]])
+    second = np.where(has_second, dist[nxt], np.inf)
     best = dist[first]
     keep = (best <= max_distance) & (best < ratio * second)
     lm, kp, best = lm[first[keep]], kp[first[keep]], best[keep]
