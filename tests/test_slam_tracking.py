@@ -103,6 +103,13 @@ def test_guided_search_predicts_each_map_points_pyramid_level():
     assert len(search(5)[0]) == len(search(2)[0]) == 0  # above, or two below: not
     assert len(search(6, sc=np.full(len(P), np.nan))[0]) == 0  # unknown scale: the plain 10 px
     assert len(search(4, pyr=None)[0]) == 0  # single-scale: 10 px, every level
+    # Ten nearer keypoints of level 0 around each projection do not crowd out the level-4 one.
+    decoys = np.repeat(uv, 10, axis=0) + rng.uniform(-3, 3, (10 * len(P), 2))
+    kp_uv = np.vstack([uv + offset, decoys])
+    kp_sigma = np.r_[np.full(len(P), 1.2 ** 4), np.ones(len(decoys))]
+    kp_d = np.vstack([D, rng.integers(0, 256, (len(decoys), 32), dtype=np.uint8)])
+    i_kp, i_lm, _ = search_by_projection(CAM, T, P, D, cKDTree(kp_uv), kp_d, 10.0, 0.9, 64, scales, kp_sigma, pyramid)
+    assert len(i_kp) >= 0.95 * len(P) and (i_kp == i_lm).all()
 
 
 def test_profiles_set_defaults_and_switches_override():

@@ -80,29 +80,14 @@ def search_by_projection(camera: Camera, T_wc: np.ndarray, points: np.ndarray, d
     if not len(vis):
         return empty, empty, visible
     if pyramid is None:
-        k = min(MAX_CANDIDATES, kp_tree.n)
-        px, idx = kp_tree.query(uv[vis], k=k, distance_upper_bound=radius)
-        px, idx = px.reshape(len(vis), k), idx.reshape(len(vis), k)
-        ok = np.isfinite(px)
         kp_level = np.zeros(kp_tree.n, np.int64)
+        lm, kp = _nearest(kp_tree, uv[vis], vis, radius)
     else:
         factor, levels = pyramid
-        x = np.log(scales[vis] / z[vis]) / np.log(factor)
-        known = np.isfinite(x)
-        # ceil as PredictScale, less a hair: a point seen at the depth that created it keeps its own level.
-        n = np.clip(np.ceil(np.where(known, x, 0.0) - 1e-6), 0, levels - 1)
-        r = radius * factor ** n
-        # Enough neighbours that the level window leaves MAX_CANDIDATES of the two levels it takes.
-        k = min(MAX_CANDIDATES * levels, kp_tree.n)
-        px, idx = kp_tree.query(uv[vis], k=k, distance_upper_bound=float(r.max()))
-        px, idx = px.reshape(len(vis), k), idx.reshape(len(vis), k)
         kp_level = np.rint(np.log(kp_sigma) / np.log(factor)).astype(np.int64)
-        lvl = kp_level[np.minimum(idx, kp_tree.n - 1)]  # missing neighbours come back as index n (px inf)
-        ok = np.isfinite(px) & (px <= r[:, None]) & (~known[:, None] | ((lvl >= n[:, None] - 1) & (lvl <= n[:, None])))
-    if not ok.any():
+        lm, kp = _candidates_by_level(kp_tree, kp_level, uv[vis], vis, scales[vis] / z[vis], radius, factor, levels)
+    if not len(lm):
         return empty, empty, visible
-    lm = np.repeat(vis, k).reshape(len(vis), k)[ok]
-    kp = idx[ok].astype(np.int64)
     dist = descriptor_distance(descriptors[lm], kp_descriptors[kp])
     # Per map point: best and second-best candidate (ties broken by keypoint index, so runs are reproducible).
     order = np.lexsort((kp, dist, lm))
@@ -119,6 +104,47 @@ def search_by_projection(camera: Camera, T_wc: np.ndarray, points: np.ndarray, d
     _, uniq = np.unique(kp[order], return_index=True)
     sel = np.sort(order[uniq])
     return kp[sel], lm[sel], visible
+
+
+def _nearest(tree: cKDTree, uv: np.ndarray, rows: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(map point, keypoint)`` pairs: the :data:`MAX_CANDIDATES` nearest keypoints of ``tree`` within
+    ``radius`` of each projection ``uv`` (map points ``rows``)."""
+    k = min(MAX_CANDIDATES, tree.n)
+    px, idx = tree.query(uv, k=k, distance_upper_bound=radius)
+    px, idx = px.reshape(len(rows), k), idx.reshape(len(rows), k)
+    ok = np.isfinite(px)
+    return np.repeat(rows, k).reshape(len(rows), k)[ok], idx[ok].astype(np.int64)
+
+
+def _candidates_by_level(kp_tree: cKDTree, kp_level: np.ndarray, uv: np.ndarray, rows: np.ndarray,
+                         sigma_pred: np.ndarray, radius: float, factor: float, levels: int):
+    """ORB-SLAM2's candidates for a pyramid: a map point predicted at level n (``ceil`` of the log of its
+    predicted sigma, as ``PredictScale``, clipped to the pyramid) gets the nearest keypoints of levels n - 1
+    and n within ``radius x factor ** n``; one KD-tree per level, so the level window always has its
+    :data:`MAX_CANDIDATES` a level. Map points of unknown scale search every level within ``radius``."""
+    x = np.log(sigma_pred) / np.log(factor)
+    known = np.isfinite(x)
+    # ceil less a hair: a point seen at the depth that created it keeps its own level.
+    n = np.clip(np.ceil(np.where(known, x, 0.0) - 1e-6), 0, levels - 1).astype(np.int64)
+    lm_parts, kp_parts = [], []
+    if (~known).any():
+        lm, kp = _nearest(kp_tree, uv[~known], rows[~known], radius)
+        lm_parts.append(lm), kp_parts.append(kp)
+    trees: dict[int, tuple[cKDTree, np.ndarray]] = {}
+    for level in np.unique(n[known]):
+        at = known & (n == level)
+        for lev in (level - 1, level):
+            if lev not in trees:
+                members = np.flatnonzero(kp_level == lev)
+                trees[lev] = (cKDTree(kp_tree.data[members]) if len(members) else None, members)
+            tree, members = trees[lev]
+            if tree is None:
+                continue
+            lm, kp = _nearest(tree, uv[at], rows[at], radius * factor ** level)
+            lm_parts.append(lm), kp_parts.append(members[kp])
+    if not lm_parts:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    return np.concatenate(lm_parts), np.concatenate(kp_parts)
 
 
 @dataclass
