@@ -35,7 +35,8 @@ logger = logging.getLogger(__name__)
 #: 95 % chi-square quantiles for 3 (stereo: u, v, u_R) and 2 (no depth: u, v) degrees of freedom: ORB-SLAM2's
 #: inlier gates, in units of the keypoint's pixel sigma.
 CHI2_STEREO, CHI2_MONO = 7.815, 5.991
-#: Keypoints considered around each projected map point (the nearest ones within the search radius).
+#: Keypoints considered around each projected map point (the nearest ones within the search radius; for a
+#: pyramid, this many from each of the two levels searched).
 MAX_CANDIDATES = 8
 
 
