@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from advslam.data.synth import SYNTH_CAMERA as CAM
@@ -14,7 +13,7 @@ from advslam.slam.geometry import pose_delta, project
 from advslam.slam.pipeline import Slam, SlamConfig
 from advslam.slam.profiles import ABLATION, PROFILES, SWITCHES
 from advslam.slam.run import run_slam
-from advslam.slam.tracking import optimize_pose, search_by_projection
+from advslam.slam.tracking import KeypointIndex, optimize_pose, search_by_projection
 
 
 def _scene(n=400, seed=0):
@@ -71,14 +70,14 @@ def test_guided_search_matches_near_the_projection_only():
     D = rng.integers(0, 256, (len(P), 32), dtype=np.uint8)
     order = rng.permutation(len(P))  # keypoints in another order, 1 px off their map point
     kp_uv, kp_d = uv[order] + 1.0, D[order]
-    tree = cKDTree(kp_uv)
-    i_kp, i_lm, visible = search_by_projection(CAM, T, P, D, tree, kp_d, radius=5.0, ratio=0.9, max_distance=64)
+    index = KeypointIndex(kp_uv)
+    i_kp, i_lm, visible = search_by_projection(CAM, T, P, D, index, kp_d, radius=5.0, ratio=0.9, max_distance=64)
     assert (visible == inside).all() and inside.sum() > len(P) / 2
     assert len(i_kp) >= 0.95 * visible.sum() and (order[i_kp] == i_lm).all()
     # A prediction 40 px off (well beyond the radius) finds nothing, even with the right descriptors.
     T_off = T.copy()
     T_off[:3, :3] = Rotation.from_rotvec([0, 40 / CAM.fx, 0]).as_matrix() @ T[:3, :3]
-    assert len(search_by_projection(CAM, T_off, P, D, tree, kp_d, 5.0, 0.9, 64)[0]) < 10
+    assert len(search_by_projection(CAM, T_off, P, D, index, kp_d, 5.0, 0.9, 64)[0]) < 10
 
 
 def test_guided_search_predicts_each_map_points_pyramid_level():
@@ -94,8 +93,8 @@ def test_guided_search_predicts_each_map_points_pyramid_level():
     offset = np.array([20.0, 0.0])  # beyond a 10 px radius, inside 10 x 2.07
 
     def search(level, sc=scales, pyr=pyramid):
-        kp_sigma = np.full(len(P), 1.2 ** level)
-        return search_by_projection(CAM, T, P, D, cKDTree(uv + offset), D, 10.0, 0.9, 64, sc, kp_sigma, pyr)
+        index = KeypointIndex(uv + offset, np.full(len(P), 1.2 ** level), pyr)
+        return search_by_projection(CAM, T, P, D, index, D, 10.0, 0.9, 64, sc)
 
     same = search(4)
     assert len(same[0]) >= 0.95 * len(P) and (same[0] == same[1]).all()  # found at 20 px: the scaled radius
@@ -108,8 +107,19 @@ def test_guided_search_predicts_each_map_points_pyramid_level():
     kp_uv = np.vstack([uv + offset, decoys])
     kp_sigma = np.r_[np.full(len(P), 1.2 ** 4), np.ones(len(decoys))]
     kp_d = np.vstack([D, rng.integers(0, 256, (len(decoys), 32), dtype=np.uint8)])
-    i_kp, i_lm, _ = search_by_projection(CAM, T, P, D, cKDTree(kp_uv), kp_d, 10.0, 0.9, 64, scales, kp_sigma, pyramid)
+    index = KeypointIndex(kp_uv, kp_sigma, pyramid)
+    i_kp, i_lm, _ = search_by_projection(CAM, T, P, D, index, kp_d, 10.0, 0.9, 64, scales)
     assert len(i_kp) >= 0.95 * len(P) and (i_kp == i_lm).all()
+    # The index serves every search of its frame: a second search (another pose, as the motion model's
+    # wider radius or the local map's) gives the same answer as a fresh index, from the per-level trees
+    # built by the first.
+    assert set(index._levels) == {3, 4}  # only the two levels searched were indexed
+    again = search_by_projection(CAM, T, P, D, index, kp_d, 10.0, 0.9, 64, scales)
+    fresh = search_by_projection(CAM, T, P, D, KeypointIndex(kp_uv, kp_sigma, pyramid), kp_d, 10.0, 0.9, 64, scales)
+    for a, b, c in zip(again, fresh, (i_kp, i_lm, _)):
+        np.testing.assert_array_equal(a, b), np.testing.assert_array_equal(a, c)
+    with pytest.raises(SlamError, match="sigma"):
+        KeypointIndex(kp_uv, None, pyramid)
 
 
 def test_profiles_set_defaults_and_switches_override():

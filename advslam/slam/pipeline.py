@@ -42,7 +42,7 @@ from advslam.slam.map import Keyframe, Map
 from advslam.slam.matching import match_descriptors
 from advslam.slam.profiles import PROFILES, SWITCHES
 from advslam.slam.state import MAP_INITIALISED, Evidence, PoseSource, TrackingState, TrackingStateMachine
-from advslam.slam.tracking import max_descriptor_distance, optimize_pose, search_by_projection
+from advslam.slam.tracking import KeypointIndex, max_descriptor_distance, optimize_pose, search_by_projection
 
 logger = logging.getLogger(__name__)
 
@@ -467,22 +467,18 @@ class Slam:
             self._local_cache = (key, *self.map.local_landmarks(local))
         return self._local_cache[1:]
 
-    def _kp_tree(self, uv: np.ndarray):
-        from scipy.spatial import cKDTree
-
-        return cKDTree(uv if len(uv) else np.zeros((0, 2)))
-
     def _max_distance(self, feats: Features) -> float:
         c = self.config
         return max_descriptor_distance(feats.binary, c.max_hamming, c.min_similarity)
 
-    def _guided(self, rec, T: np.ndarray, ids, P, D, S, feats, uv, z, tree, radius: float):
-        """Search the map points ``(ids, P, D)`` around their projection into ``T`` and optimise the pose on
-        the matches: ``(fit, matches {keypoint: landmark id})``, fit None when too few matched."""
+    def _guided(self, rec, T: np.ndarray, ids, P, D, S, feats, uv, z, index: KeypointIndex, radius: float):
+        """Search the map points ``(ids, P, D)`` around their projection into ``T`` among the frame's keypoints
+        (``index``, over ``uv``) and optimise the pose on the matches: ``(fit, matches {keypoint: landmark
+        id})``, fit None when too few matched."""
         c = self.config
         t = time.perf_counter()
-        i_kp, i_lm, _ = search_by_projection(self.camera, T, P, D, tree, feats.descriptors, radius,
-                                             c.ratio, self._max_distance(feats), S, feats.sigma, feats.pyramid)
+        i_kp, i_lm, _ = search_by_projection(self.camera, T, P, D, index, feats.descriptors, radius,
+                                             c.ratio, self._max_distance(feats), S)
         rec.t_matching += time.perf_counter() - t
         rec.n_matches = max(rec.n_matches, len(i_kp))
         rec.work += len(i_kp)
@@ -506,22 +502,22 @@ class Slam:
         fit)``; T_wc None when no stage found a pose."""
         c = self.config
         ids, P, D, S = self._local_map(self.ref)
-        tree = self._kp_tree(uv)
+        index = KeypointIndex(uv, feats.sigma, feats.pyramid)
 
         def n(f):
             return 0 if f is None else len(f.inliers)
 
-        fit, matches = self._guided(rec, T_pred, ids, P, D, S, feats, uv, z, tree, c.search_radius_px)
+        fit, matches = self._guided(rec, T_pred, ids, P, D, S, feats, uv, z, index, c.search_radius_px)
         first_ok = n(fit) >= c.min_motion_matches
         if not first_ok:
-            fit2, m2 = self._guided(rec, T_pred, ids, P, D, S, feats, uv, z, tree, 2 * c.search_radius_px)
+            fit2, m2 = self._guided(rec, T_pred, ids, P, D, S, feats, uv, z, index, 2 * c.search_radius_px)
             if n(fit2) > n(fit):
                 fit, matches = fit2, m2
         rec.n_motion_inliers = n(fit)
         if n(fit) < c.min_motion_inliers:
             fit, matches = None, {}
         elif not first_ok:
-            fit2, m2 = self._guided(rec, fit.T_wc, ids, P, D, S, feats, uv, z, tree, radius_last)
+            fit2, m2 = self._guided(rec, fit.T_wc, ids, P, D, S, feats, uv, z, index, radius_last)
             if n(fit2) >= n(fit):
                 fit, matches = fit2, m2
         if n(fit) < strong:
@@ -529,7 +525,7 @@ class Slam:
             pnp, m = self._pnp_against(feats, uv, rids, rP, rD, rec)
             rec.n_ref_inliers = len(m)
             if pnp.ok:
-                fit2, m2 = self._guided(rec, pnp.T_wc, ids, P, D, S, feats, uv, z, tree, radius_last)
+                fit2, m2 = self._guided(rec, pnp.T_wc, ids, P, D, S, feats, uv, z, index, radius_last)
                 if n(fit2) > n(fit):
                     fit, matches = fit2, m2
         if fit is None:
@@ -710,10 +706,9 @@ class Slam:
         ids, P, D, S = ids[keep], P[keep], D[keep], S[keep]
         c = self.config
         sig = kf.features.sigma
-        i_kp, i_lm, _ = search_by_projection(self.camera, kf.T_wc, P, D, self._kp_tree(kf.uv[free]),
-                                             kf.features.descriptors[free], 3.0, c.ratio,
-                                             self._max_distance(kf.features), S, None if sig is None else sig[free],
-                                             kf.features.pyramid)
+        index = KeypointIndex(kf.uv[free], None if sig is None else sig[free], kf.features.pyramid)
+        i_kp, i_lm, _ = search_by_projection(self.camera, kf.T_wc, P, D, index, kf.features.descriptors[free],
+                                             3.0, c.ratio, self._max_distance(kf.features), S)
         if not len(i_kp):
             return 0
         kp = free[i_kp]
@@ -795,8 +790,8 @@ class Slam:
         if kf is not None and len(matches) >= c.reloc_min_inliers:
             if c.use_local_map:
                 lids, lP, lD, lS = self._local_map(kf)
-                fit, matches = self._guided(rec, pnp.T_wc, lids, lP, lD, lS, feats, uv, z, self._kp_tree(uv),
-                                            c.reloc_radius_px)
+                fit, matches = self._guided(rec, pnp.T_wc, lids, lP, lD, lS, feats, uv, z,
+                                            KeypointIndex(uv, feats.sigma, feats.pyramid), c.reloc_radius_px)
                 if fit is not None:
                     T, rec.rmse_px = fit.T_wc, fit.rmse_px
                     self._count_visible(lids, lP, T, matches)

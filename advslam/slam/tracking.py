@@ -27,6 +27,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from advslam.data.camera import Camera
+from advslam.errors import SlamError
 from advslam.slam.ba import BF
 from advslam.slam.geometry import DEPTH_MIN, project
 
@@ -53,26 +54,56 @@ def max_descriptor_distance(binary: bool, max_hamming: int, min_similarity: floa
     return float(max_hamming) if binary else float(np.sqrt(max(2.0 - 2.0 * min_similarity, 0.0)))
 
 
+class KeypointIndex:
+    """A frame's keypoints indexed for :func:`search_by_projection`, built once per frame: a frame is searched
+    two to four times (motion model, wider radius, local map, reference keyframe), always on the same
+    keypoints. ``uv``: undistorted pixels; for a multi-scale front end, ``sigma`` (each keypoint's level
+    sigma, the scale factor to the power of its level) and ``pyramid`` (scale factor, levels)."""
+
+    def __init__(self, uv: np.ndarray, sigma: np.ndarray | None = None,
+                 pyramid: tuple[float, int] | None = None) -> None:
+        uv = np.asarray(uv, np.float64).reshape(-1, 2)
+        self.tree = cKDTree(uv)
+        self.pyramid = pyramid
+        if pyramid is None:
+            self.level = np.zeros(len(uv), np.int64)
+        else:
+            if sigma is None:
+                raise SlamError("a multi-scale front end's keypoints need their sigmas (Features.sigma)")
+            self.level = np.rint(np.log(np.asarray(sigma, np.float64)) / np.log(pyramid[0])).astype(np.int64)
+        self._levels: dict[int, tuple[cKDTree | None, np.ndarray]] = {}
+
+    def __len__(self) -> int:
+        return self.tree.n
+
+    def at_level(self, level: int) -> tuple[cKDTree | None, np.ndarray]:
+        """``(tree, members)``: a KD-tree over the keypoints of pyramid ``level`` (None when it has none) and
+        their indices; built on first use."""
+        if level not in self._levels:
+            members = np.flatnonzero(self.level == level)
+            self._levels[level] = (cKDTree(self.tree.data[members]) if len(members) else None, members)
+        return self._levels[level]
+
+
 def search_by_projection(camera: Camera, T_wc: np.ndarray, points: np.ndarray, descriptors: np.ndarray,
-                         kp_tree: cKDTree, kp_descriptors: np.ndarray, radius: float, ratio: float,
+                         keypoints: "KeypointIndex", kp_descriptors: np.ndarray, radius: float, ratio: float,
                          max_distance: float, scales: np.ndarray | None = None,
-                         kp_sigma: np.ndarray | None = None, pyramid: tuple[float, int] | None = None,
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Match map points to keypoints near their projection into ``T_wc``.
 
-    A multi-scale front end (``pyramid``: its scale factor and levels; ``kp_sigma``: each keypoint's level
-    sigma; ``scales``: each map point's sigma at 1 m, NaN where unknown) searches as ORB-SLAM2's
+    For a multi-scale front end (``keypoints.pyramid`` set; ``scales``: each map point's sigma at 1 m, NaN
+    where unknown) the search is ORB-SLAM2's
     ``SearchByProjection`` does: a map point at depth z is predicted at level ``n = ceil(log_f(scales / z))``
     (``MapPoint::PredictScale``, clipped to the pyramid), searches ``radius`` times that level's scale factor,
     takes only keypoints of levels ``n - 1`` and ``n``, and applies the ratio test only when the two best
     candidates share a level. Not carried over: the viewing-angle radius factor and the distance-range
-    (frustum) test. Without ``pyramid``, every map point searches ``radius`` among all keypoints.
+    (frustum) test. Without a pyramid, every map point searches ``radius`` among all keypoints.
 
     Returns ``(i_kp, i_lm, visible)``: matched keypoint and map-point indices, and the mask of map points
     that project inside the image in front of the camera (ORB-SLAM2's "visible" count for point culling).
     """
     empty = np.zeros(0, np.int64)
-    if len(points) == 0 or kp_tree.n == 0:
+    if len(points) == 0 or len(keypoints) == 0:
         return empty, empty, np.zeros(len(points), bool)
     uv, z = project(camera, T_wc, points)
     visible = (z > DEPTH_MIN) & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) \
@@ -80,15 +111,13 @@ def search_by_projection(camera: Camera, T_wc: np.ndarray, points: np.ndarray, d
     vis = np.flatnonzero(visible)
     if not len(vis):
         return empty, empty, visible
-    if pyramid is None:
-        kp_level = np.zeros(kp_tree.n, np.int64)
-        lm, kp = _nearest(kp_tree, uv[vis], vis, radius)
+    if keypoints.pyramid is None:
+        lm, kp = _nearest(keypoints.tree, uv[vis], vis, radius)
     else:
-        factor, levels = pyramid
-        kp_level = np.rint(np.log(kp_sigma) / np.log(factor)).astype(np.int64)
-        lm, kp = _candidates_by_level(kp_tree, kp_level, uv[vis], vis, scales[vis] / z[vis], radius, factor, levels)
+        lm, kp = _candidates_by_level(keypoints, uv[vis], vis, scales[vis] / z[vis], radius)
     if not len(lm):
         return empty, empty, visible
+    kp_level = keypoints.level
     dist = descriptor_distance(descriptors[lm], kp_descriptors[kp])
     # Per map point: best and second-best candidate (ties broken by keypoint index, so runs are reproducible).
     order = np.lexsort((kp, dist, lm))
@@ -117,28 +146,25 @@ def _nearest(tree: cKDTree, uv: np.ndarray, rows: np.ndarray, radius: float) -> 
     return np.repeat(rows, k).reshape(len(rows), k)[ok], idx[ok].astype(np.int64)
 
 
-def _candidates_by_level(kp_tree: cKDTree, kp_level: np.ndarray, uv: np.ndarray, rows: np.ndarray,
-                         sigma_pred: np.ndarray, radius: float, factor: float, levels: int):
+def _candidates_by_level(keypoints: "KeypointIndex", uv: np.ndarray, rows: np.ndarray, sigma_pred: np.ndarray,
+                         radius: float):
     """ORB-SLAM2's candidates for a pyramid: a map point predicted at level n (``ceil`` of the log of its
     predicted sigma, as ``PredictScale``, clipped to the pyramid) gets the nearest keypoints of levels n - 1
     and n within ``radius x factor ** n``; one KD-tree per level, so the level window always has its
     :data:`MAX_CANDIDATES` a level. Map points of unknown scale search every level within ``radius``."""
+    factor, levels = keypoints.pyramid
     x = np.log(sigma_pred) / np.log(factor)
     known = np.isfinite(x)
     # ceil less a hair: a point seen at the depth that created it keeps its own level.
     n = np.clip(np.ceil(np.where(known, x, 0.0) - 1e-6), 0, levels - 1).astype(np.int64)
     lm_parts, kp_parts = [], []
     if (~known).any():
-        lm, kp = _nearest(kp_tree, uv[~known], rows[~known], radius)
+        lm, kp = _nearest(keypoints.tree, uv[~known], rows[~known], radius)
         lm_parts.append(lm), kp_parts.append(kp)
-    trees: dict[int, tuple[cKDTree, np.ndarray]] = {}
     for level in np.unique(n[known]):
         at = known & (n == level)
         for lev in (level - 1, level):
-            if lev not in trees:
-                members = np.flatnonzero(kp_level == lev)
-                trees[lev] = (cKDTree(kp_tree.data[members]) if len(members) else None, members)
-            tree, members = trees[lev]
+            tree, members = keypoints.at_level(int(lev))
             if tree is None:
                 continue
             lm, kp = _nearest(tree, uv[at], rows[at], radius * factor ** level)
