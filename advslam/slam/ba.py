@@ -89,7 +89,7 @@ class BASolution:
 
 
 def build_problem(smap, camera, window: int = 10, sigma_px: float = 1.0, huber_k: float = 1.345,
-                  max_iterations: int = 10, min_obs: int = 2, max_landmarks: int = 1000,
+                  max_iterations: int = 10, min_obs: int = 2, max_landmarks: int | None = None,
                   whole_map: bool = False, min_covisible: int = 1) -> BAProblem | None:
     """The newest keyframe of ``smap``, its ``window - 1`` most covisible keyframes and their landmarks, plus
     up to ``window`` held keyframes that also observe them; None when too few to adjust. ``whole_map``:
@@ -100,10 +100,10 @@ def build_problem(smap, camera, window: int = 10, sigma_px: float = 1.0, huber_k
     handful rests its free pose on those few points: with keyframe culling over every covisible keyframe
     (not only 15-point neighbours, as now) one turned 45 deg in a BA on fr1_rpy.
 
-    At most ``max_landmarks`` landmarks take part (ORB-SLAM2 takes them all; the cap bounds the solve), each
-    window keyframe's best-observed share first, then those seen by most window keyframes. Too low a cap
-    starves the newest keyframe: at 500 a window of 10 gave it 50 factors against tracking's ~200 inliers, and
-    BA moved it by centimetres. The landmarks left out ride with their keyframe in :func:`apply`.
+    Every landmark seen twice takes part, as in ORB-SLAM2, or at most ``max_landmarks`` (a cap bounds the
+    solve), each window keyframe's best-observed share first, then those seen by most window keyframes. Too
+    low a cap starves the newest keyframe: at 500 a window of 10 gave it 50 factors against tracking's ~200
+    inliers, and BA moved it by centimetres. The landmarks left out ride with their keyframe in :func:`apply`.
     """
     newest = smap.keyframes[-1]
     if whole_map:
@@ -120,6 +120,8 @@ def build_problem(smap, camera, window: int = 10, sigma_px: float = 1.0, huber_k
     # Only landmarks seen twice in the window constrain poses; the rest would just fit themselves.
     lids, n_obs = lids[n_obs >= min_obs], n_obs[n_obs >= min_obs]
     ranked = lids[np.lexsort((lids, -n_obs))]
+    if max_landmarks is None:
+        max_landmarks = len(ranked)
     # Every keyframe keeps a fair share of its landmarks: ranked by observers alone, the chosen would all be the
     # old, much-seen ones, leaving the newest keyframe (whose landmarks only it and its predecessor see yet)
     # with a handful of factors, and BA free to move it by centimetres.

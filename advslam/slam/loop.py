@@ -329,12 +329,14 @@ class LoopCloser:
     def finish(self, smap) -> HookCorrection | None:
         """The run ends: the loop still in flight lands. With ``global_ba``, after an accepted loop, a bundle
         adjustment over the whole map follows (ORB-SLAM2 runs one after each loop closure); it writes into
-        the map itself, so the landing loop is applied here first and not returned. Off by default: measured
-        on the two shared heads (the only runs with accepted loops), it made every run worse than the pose
-        graph alone (fr1_rpy head200: orb/orbslam2 0.0315 -> 0.0600 m ATE, xfeat/full 0.0294 -> 0.0314 m,
-        false-tracked 0 -> 1 %), and again after a BA moved the landmarks it leaves out with their keyframe
-        (:func:`advslam.slam.ba.apply`): xfeat/full, seeds 0-2, 0.0287 / 0.0287 / 0.0285 -> 0.0404 / 0.0404 /
-        0.0392 m, false-tracked 0 -> 2.0-2.5 %. Why is open (see the closing notes)."""
+        the map itself, so the landing loop is applied here first and not returned. Off by default. It used
+        to make every run worse (fr1_rpy head200, xfeat/full, seeds 0-2: 0.0287 / 0.0287 / 0.0285 -> 0.0404 /
+        0.0404 / 0.0392 m, false-tracked 0 -> 2.0-2.5 %) because landmark culling had emptied the old
+        keyframes (keyframe 0 kept 1 landmark, the first ten 3-103 each), leaving their poses nearly free: the
+        BA moved them by 10-17 cm. Since the map keeps its points (ORB-SLAM2's culling of recent points only,
+        every landmark in the windowed BA) the global BA moves keyframes by 2-3 cm, and on the same head,
+        seed 0, xfeat/full goes 0.0287 -> 0.0284 m (false-tracked 0 -> 0) but orb/full 0.0300 -> 0.0316 m
+        (false-tracked 0.5 -> 2.0 %): no consistent gain, so it stays off."""
         corr = self._collect(smap)
         if not (self.global_ba and self.stats.accepted):
             return corr.to_hook() if corr is not None else None

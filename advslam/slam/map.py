@@ -173,14 +173,21 @@ class Map:
 
     def cull_landmarks(self, newest_kf: int, min_found_ratio: float = 0.25, min_visible: int = 10,
                        min_observations: int = 2, after_keyframes: int = 3) -> int:
-        """ORB-SLAM2's map-point culling; returns how many landmarks were removed. A landmark goes when tracking
-        found it in fewer than ``min_found_ratio`` of the (at least ``min_visible``) frames it should have been
-        seen in, or when ``after_keyframes`` keyframes after its creation fewer than ``min_observations``
-        keyframes observe it (a point no later keyframe re-observed is most likely a mismatch or a depth
-        outlier). The map must not be inside a BA (the worker's problem names landmark ids)."""
+        """ORB-SLAM2's map-point culling (``LocalMapping::MapPointCulling``); returns how many landmarks were
+        removed. Only recent landmarks, created at most ``after_keyframes`` keyframes before ``newest_kf``, are
+        on trial, as in ORB-SLAM2 (its ``mlpRecentAddedMapPoints``): one goes when tracking found it in fewer
+        than ``min_found_ratio`` of the (at least ``min_visible``) frames it should have been seen in, or
+        when, ``after_keyframes`` keyframes after its creation, fewer than ``min_observations`` keyframes
+        observe it (a point no later keyframe re-observed is most likely a mismatch or a depth outlier). A
+        landmark that passes is kept for good: trying every landmark at every keyframe, as before, emptied
+        the old keyframes (on the fr1_rpy head, keyframe 0 ended with 1 landmark of its 600, and the
+        next seven with 3-29 each), leaving nothing to recognise on a revisit and the global BA those
+        keyframes' poses nearly unconstrained. The map must not be inside a BA (the worker's problem names
+        landmark ids)."""
         bad = [lm.id for lm in self.landmarks.values()
-               if (lm.visible >= min_visible and lm.found < min_found_ratio * lm.visible)
-               or (newest_kf - lm.created_kf >= after_keyframes and len(lm.observations) < min_observations)]
+               if newest_kf - lm.created_kf <= after_keyframes
+               and ((lm.visible >= min_visible and lm.found < min_found_ratio * lm.visible)
+                    or (newest_kf - lm.created_kf >= after_keyframes and len(lm.observations) < min_observations))]
         for lid in bad:
             self.remove_landmark(lid)
         if bad:

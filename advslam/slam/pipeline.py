@@ -124,11 +124,13 @@ class SlamConfig:
     local_keyframes: int = 10
     ba_window: int = 10
     ba_iterations: int = 5
-    #: landmarks per windowed BA (ORB-SLAM2 takes every point of the local keyframes; the cap bounds the
-    #: worker's time). Each window keyframe gets a fair share, so at 500 a window of 10 gave the newest 50
-    #: against tracking's ~200 inliers, and BA moved it by centimetres (measured, three seeds on the fr1_rpy
-    #: head: orb 0.040-0.043 -> 0.038-0.042 m; the synthetic return-to-start sequence drifts 0.0103 -> 0.0074)
-    ba_max_landmarks: int = 1000
+    #: landmarks per windowed BA; None: every landmark the window's keyframes see twice, as ORB-SLAM2 takes.
+    #: A cap bounds the worker's time but, once the map keeps its points (ORB-SLAM2's culling of recent
+    #: points only), it leaves out most of them: at 1000, three seeds on the fr1_rpy head gave xfeat/full
+    #: 0.035-0.038 m and 0.5-1 % false-tracked, against 0.028-0.029 m and 0 % with every landmark
+    #: (``benchmarks/slam_accuracy.py --set ba_max_landmarks=1000``). Each window keyframe gets a fair share
+    #: of a cap: at 500 a window of 10 gave the newest 50 against tracking's ~200 inliers
+    ba_max_landmarks: int | None = None
     #: a keyframe joins the BA window when it shares this many landmarks with the newest; 1 (the default)
     #: takes the most covisible ones whatever they share. ORB-SLAM2's covisibility edge, 15, measured mixed
     #: (issue 10's closing notes): better for orb and xfeat/full on the fr1_rpy head, worse for

@@ -176,9 +176,8 @@ def global_bundle_adjustment(smap, camera, iterations: int = 20, max_landmarks: 
     """
     from advslam.slam.ba import apply, build_problem, solve
 
-    n_lm = len(smap.landmarks) if max_landmarks is None else int(max_landmarks)
     problem = build_problem(smap, camera, window=len(smap.keyframes), max_iterations=iterations,
-                            min_obs=min_obs, max_landmarks=max(n_lm, 1), whole_map=True)
+                            min_obs=min_obs, max_landmarks=max_landmarks, whole_map=True)
     if problem is None:
         return None
     return apply(smap, camera, problem, solve(problem))
