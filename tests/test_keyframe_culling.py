@@ -89,7 +89,7 @@ class _SpyCloser:
 def test_a_run_that_culls_keeps_every_frame_pose_and_the_protected_keyframes(xyz_head, monkeypatch):
     from advslam.data.tum import TumSequence
 
-    seq = TumSequence(xyz_head, max_frames=80)
+    seq = TumSequence(xyz_head)
     spy = _SpyCloser(protect={2})
     config = SlamConfig(features="orb", profile="orbslam2", use_loop_closure=True, cull_keyframes=True)
     slam = Slam(seq.camera, config, loop=spy)
