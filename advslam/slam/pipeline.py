@@ -280,6 +280,7 @@ class Slam:
         self.ref: Keyframe | None = None
         self._last_tracked: list[int] = []  # record indices of the last two tracked frames
         self._no_depth = 0
+        self._odo_image = None  # the frame being processed's odometry pyramid (from extract)
         self._local_cache: tuple | None = None  # (key, ids, positions, descriptors) of the local map
         self._ba = None
         self._ba_frame = 0  # record count when the BA in flight was submitted
@@ -352,20 +353,23 @@ class Slam:
                             f"{self.camera.name} ({w}x{h})")
 
     # ------------------------------------------------------------------ per frame
-    def extract(self, frame: Frame) -> tuple[Features, float]:
-        """Check ``frame`` and run the front end on it: ``(features, seconds)``. They depend on the image
+    def extract(self, frame: Frame) -> tuple[Features, float, list | None]:
+        """Check ``frame`` and run the front end on it: ``(features, seconds, odometry image)``, the last the
+        dense odometry's prepared pyramid of the frame (None without odometry). They depend on the image
         alone, never on the tracker's state, so :func:`track` may extract the next frame's while this one
-        is tracked (``prefetch``)."""
+        is tracked (``prefetch``), which also takes the pyramid's ~2.5 ms off the tracking path."""
         self._check_frame(frame)
         t = time.perf_counter()
         feats = self.extractor(frame.rgb)  # the front end keeps its threads (torch, OpenCV)
-        return feats, time.perf_counter() - t
+        seconds = time.perf_counter() - t
+        odo = None if self.odometry is None else self.odometry.prepare(frame.rgb, frame.depth)
+        return feats, seconds, odo
 
     def process(self, frame: Frame, extracted: Future | None = None) -> FrameRecord:
         """Track one frame (online) and return its record. ``extracted``: a future of :meth:`extract` for
         this frame, started earlier beside tracking; ``t_total`` then counts the wait for it, not its run."""
         t0 = time.perf_counter()
-        feats, t_features = self.extract(frame) if extracted is None else extracted.result()
+        feats, t_features, self._odo_image = self.extract(frame) if extracted is None else extracted.result()
         with _one_blas_thread():
             return self._process(frame, feats, t0, t_features)
 
@@ -415,17 +419,12 @@ class Slam:
             self._fill_decision(rec, d)
             return
         T = np.eye(4)
-        kf = self._insert_keyframe(frame, rec, feats, uv, z, T, {}, self._prepare(frame))
+        kf = self._insert_keyframe(frame, rec, feats, uv, z, T, {}, self._odo_image)
         d = self.machine.commit(TrackingState.TRACKED, PoseSource.PNP, MAP_INITIALISED)
         self._fill_decision(rec, d)
         self._set_pose(rec, kf, T)
         rec.keyframe = True
         logger.debug("initialised the map at frame %d with %d landmarks", frame.index, len(self.map.landmarks))
-
-    def _prepare(self, frame: Frame):
-        if self.odometry is None:
-            return None
-        return self.odometry.prepare(frame.rgb, frame.depth)
 
     def _fill_decision(self, rec: FrameRecord, d) -> None:
         rec.state = d.state.value
@@ -568,7 +567,7 @@ class Slam:
         rec.n_inliers = n_inl
         if T_feat is not None and has_velocity:
             rec.motion_dt, rec.motion_dr = pose_delta(T_pred, T_feat)
-        src = self._prepare(frame) if (self.odometry is not None and has_depth) else None
+        src = self._odo_image if has_depth else None  # None too without odometry
         odom_ok, T_odo = None, None
         if src is not None:
             odom_ok, T_odo = self._refine(rec, src, ref, T_feat if T_feat is not None else T_pred)
@@ -584,8 +583,7 @@ class Slam:
         T = T_odo if d.source is PoseSource.ODOMETRY else T_feat
         self._set_pose(rec, ref, T)
         if has_depth and self._need_keyframe(ref, T, matches):
-            odo_image = src if src is not None else self._prepare(frame)
-            self._insert_keyframe(frame, rec, feats, uv, z, T, matches, odo_image)
+            self._insert_keyframe(frame, rec, feats, uv, z, T, matches, self._odo_image)
 
     def _need_keyframe(self, ref: Keyframe, T: np.ndarray, matches: dict[int, int]) -> bool:
         c = self.config
@@ -804,7 +802,7 @@ class Slam:
         # it stays near it wherever the views overlap a little (a fr1_rpy frame relocalised 80 deg off that way).
         source, agree = PoseSource.PNP, False
         if T is not None and rec.n_inliers >= c.min_inliers and self.odometry is not None and has_depth:
-            ok, T_odo = self._refine(rec, self._prepare(frame), kf, T)
+            ok, T_odo = self._refine(rec, self._odo_image, kf, T)
             agree = ok and self.machine.agree(Evidence(rec.n_inliers, True, ok, *pose_delta(T, T_odo)))
             if agree:
                 T, source = T_odo, PoseSource.ODOMETRY
