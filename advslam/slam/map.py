@@ -2,7 +2,8 @@
 
 The covisibility graph is implicit in the observations (two keyframes are neighbours with the weight of the
 landmarks they share) and is read by :meth:`Map.covisible`, which is cheap at this map size, rather than kept
-as a second structure that every BA outlier removal would have to update. Landmarks count how often tracking
+as a second structure that every BA outlier removal would have to update; the neighbour rankings tracking asks
+for every frame are cached until the next edit of an observation (:attr:`Map.edits`). Landmarks count how often tracking
 predicted them visible and how often it found them, for ORB-SLAM2's culling (:meth:`Map.cull_landmarks`).
 Keyframes are keyed by id (ids grow with insertion and are never reused), so a culled keyframe
 (:meth:`Map.redundant_keyframe`, :meth:`Map.remove_keyframe`) leaves no gap that would shift the others.
@@ -60,9 +61,16 @@ class Map:
         self.next_keyframe_id = 0  #: the id the next keyframe gets
         self.n_culled = 0  #: keyframes removed as redundant
         self.version = 0  #: bumped whenever landmark positions or observations change in bulk (BA, culling)
+        self._edits = 0  # bumped by every change of an observation: the covisibility cache's key
+        self._neighbour_cache: tuple[int, dict[int, list[int]]] = (-1, {})
 
     def __len__(self) -> int:
         return len(self._keyframes)
+
+    @property
+    def edits(self) -> int:
+        """A counter that every change of an observation, landmark or keyframe bumps (a cache key)."""
+        return self._edits
 
     @property
     def keyframes(self) -> list[Keyframe]:
@@ -80,6 +88,7 @@ class Map:
             raise ValueError(f"keyframe id {kf.id} is not new (the next free id is {self.next_keyframe_id})")
         self._keyframes[int(kf.id)] = kf
         self.next_keyframe_id = int(kf.id) + 1
+        self._edits += 1
         return kf
 
     def remove_keyframe(self, kf_id: int) -> Keyframe:
@@ -88,6 +97,7 @@ class Map:
         for kp in kf.observed():
             self.remove_observation(int(kf.landmark_ids[kp]), kf.id)
         del self._keyframes[int(kf_id)]
+        self._edits += 1
         self.n_culled += 1
         self.version += 1
         return kf
@@ -131,6 +141,7 @@ class Map:
         self._next_landmark += 1
         self.landmarks[lid] = Landmark(lid, position, descriptor, {kf.id: kp}, created_kf=kf.id, scale=scale)
         kf.landmark_ids[kp] = lid
+        self._edits += 1
         return lid
 
     def observe(self, lid: int, kf: Keyframe, kp: int) -> None:
@@ -140,6 +151,7 @@ class Map:
         lm.observations[kf.id] = kp
         lm.descriptor = kf.features.descriptors[kp]
         kf.landmark_ids[kp] = lid
+        self._edits += 1
 
     def remove_observation(self, lid: int, kf_id: int) -> None:
         lm = self.landmarks.get(lid)
@@ -147,6 +159,7 @@ class Map:
             return
         kp = lm.observations.pop(kf_id)
         self._keyframes[kf_id].landmark_ids[kp] = -1
+        self._edits += 1
         if not lm.observations:
             del self.landmarks[lid]
 
@@ -154,6 +167,7 @@ class Map:
         lm = self.landmarks.pop(lid, None)
         if lm is None:
             return
+        self._edits += 1
         for kid, kp in lm.observations.items():
             self._keyframes[kid].landmark_ids[kp] = -1
 
@@ -162,6 +176,7 @@ class Map:
         if keep == drop or keep not in self.landmarks or drop not in self.landmarks:
             return
         lm_drop = self.landmarks.pop(drop)
+        self._edits += 1
         for kid, kp in lm_drop.observations.items():
             kf = self._keyframes[kid]
             kf.landmark_ids[kp] = -1
@@ -215,9 +230,43 @@ class Map:
 
     def local_keyframes(self, ref: Keyframe, n: int) -> list[Keyframe]:
         """``ref`` and the ``n - 1`` keyframes sharing most landmarks with it (its covisibility neighbours)."""
-        counts = self.covisible(ref)
-        best = sorted(counts, key=lambda k: (-counts[k], -k))[: max(n - 1, 0)]
+        best = self._ranked_neighbours(ref)[: max(n - 1, 0)]
         return [ref] + [self._keyframes[k] for k in best]
+
+    def tracking_keyframes(self, ref: Keyframe, tracked, max_keyframes: int = 80) -> list[Keyframe]:
+        """ORB-SLAM2's local keyframes (``Tracking::UpdateLocalKeyFrames``) around a frame that tracked the
+        landmarks ``tracked``: ``ref``, every keyframe observing one of them (those sharing most first), and
+        after each of these its best covisible neighbour not yet taken, up to ``max_keyframes`` (ORB-SLAM2:
+        80). Not carried over: the spanning tree's child and parent that ORB-SLAM2 also adds."""
+        counts: dict[int, int] = {}
+        for lid in tracked:
+            lm = self.landmarks.get(int(lid))
+            if lm is not None:
+                for kid in lm.observations:
+                    counts[kid] = counts.get(kid, 0) + 1
+        order = [ref.id] + [k for k in sorted(counts, key=lambda k: (-counts[k], -k)) if k != ref.id]
+        order = order[:max_keyframes]
+        taken = set(order)
+        for kid in list(order):
+            if len(order) >= max_keyframes:
+                break
+            # ORB-SLAM2 looks among the 10 best neighbours and takes the first one not yet in.
+            new = next((k for k in self._ranked_neighbours(self._keyframes[kid])[:10] if k not in taken), None)
+            if new is not None:
+                order.append(new)
+                taken.add(new)
+        return [self._keyframes[k] for k in order]
+
+    def _ranked_neighbours(self, kf: Keyframe) -> list[int]:
+        """Ids of the keyframes sharing landmarks with ``kf``, most shared first (ties: newest first); kept
+        until the map changes (tracking asks for the same keyframes' neighbours frame after frame)."""
+        if self._neighbour_cache[0] != self._edits:
+            self._neighbour_cache = (self._edits, {})
+        ranked = self._neighbour_cache[1].get(kf.id)
+        if ranked is None:
+            counts = self.covisible(kf)
+            ranked = self._neighbour_cache[1][kf.id] = sorted(counts, key=lambda k: (-counts[k], -k))
+        return ranked
 
     def local_landmarks(self, kfs: list[Keyframe]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Ids, world positions, descriptors and scales of the landmarks the keyframes observe (deduplicated)."""

@@ -121,7 +121,11 @@ class SlamConfig:
     kf_max_new_landmarks: int = 600  #: best-scored new landmarks per keyframe (bounds the map and BA)
     kf_max_translation: float = 0.10
     kf_max_rotation_deg: float = 10.0
+    #: keyframes of the local map when no frame has tracked since the map started or was lost (the
+    #: reference keyframe and its most covisible ones); once a frame tracks, ORB-SLAM2's local keyframes
+    #: around its matches, at most ``tracking_keyframes`` (ORB-SLAM2: 80)
     local_keyframes: int = 10
+    tracking_keyframes: int = 80
     ba_window: int = 10
     ba_iterations: int = 5
     #: landmarks per windowed BA; None: every landmark the window's keyframes see twice, as ORB-SLAM2 takes.
@@ -281,7 +285,8 @@ class Slam:
         self._last_tracked: list[int] = []  # record indices of the last two tracked frames
         self._no_depth = 0
         self._odo_image = None  # the frame being processed's odometry pyramid (from extract)
-        self._local_cache: tuple | None = None  # (key, ids, positions, descriptors) of the local map
+        self._local_cache: tuple | None = None  # (key, ids, positions, descriptors, scales) of the local map
+        self._tracked: frozenset | None = None  # the landmarks the last tracked frame matched (None: lost)
         self._ba = None
         self._ba_frame = 0  # record count when the BA in flight was submitted
         if c.use_ba and c.ba_background:
@@ -460,11 +465,18 @@ class Slam:
         rec.odom_fitness = r.fitness
         return r.ok, kf.T_wc @ r.T_target_source
 
-    def _local_map(self, ref: Keyframe):
-        """The local map's landmarks; it changes only when a keyframe is added, refined or relocalized to."""
-        key = (ref.id, len(self.map), self.map.version)
+    def _local_map(self, ref: Keyframe, tracked: frozenset | None = None):
+        """The local map's landmarks. With ``tracked`` (the landmarks the last tracked frame matched):
+        ORB-SLAM2's local keyframes around them (:meth:`Map.tracking_keyframes`); without (no frame tracked
+        since the map started or was lost, or a relocalisation candidate): ``ref`` and its covisible
+        keyframes. Rebuilt only when that keyframe set or the map changes."""
+        c = self.config
+        if tracked:
+            local = self.map.tracking_keyframes(ref, tracked, c.tracking_keyframes)
+        else:
+            local = self.map.local_keyframes(ref, c.local_keyframes)
+        key = (tuple(kf.id for kf in local), self.map.edits, self.map.version)
         if self._local_cache is None or self._local_cache[0] != key:
-            local = self.map.local_keyframes(ref, self.config.local_keyframes)
             self._local_cache = (key, *self.map.local_landmarks(local))
         return self._local_cache[1:]
 
@@ -502,7 +514,7 @@ class Slam:
         costs one RANSAC on the rare weak frame), and the stage with more inliers wins. ``(T_wc, matches,
         fit)``; T_wc None when no stage found a pose."""
         c = self.config
-        ids, P, D, S = self._local_map(self.ref)
+        ids, P, D, S = self._local_map(self.ref, self._tracked)
         index = KeypointIndex(uv, feats.sigma, feats.pyramid)
 
         def n(f):
@@ -579,9 +591,11 @@ class Slam:
                                          recently_relocalized=recently))
         self._fill_decision(rec, d)
         if d.state is TrackingState.LOST:
+            self._tracked = None
             return
         T = T_odo if d.source is PoseSource.ODOMETRY else T_feat
         self._set_pose(rec, ref, T)
+        self._tracked = frozenset(matches.values()) or None
         if has_depth and self._need_keyframe(ref, T, matches):
             self._insert_keyframe(frame, rec, feats, uv, z, T, matches, self._odo_image)
 
@@ -697,7 +711,7 @@ class Slam:
         from advslam.slam.geometry import project
         from advslam.slam.tracking import CHI2_STEREO
 
-        ids, P, D, S = self._local_map(self.ref)
+        ids, P, D, S = self._local_map(self.ref, self._tracked)
         seen = set(kf.landmark_ids[kf.landmark_ids >= 0].tolist())
         keep = np.array([int(i) not in seen and int(i) in self.map.landmarks for i in ids], bool)
         free = np.flatnonzero((kf.landmark_ids < 0) & (kf.z > 0))
@@ -819,6 +833,7 @@ class Slam:
         self._reloc_at = len(self.records)
         self.ref = kf
         self._set_pose(rec, kf, T)
+        self._tracked = frozenset(matches.values()) or None
 
     # ------------------------------------------------------------------ output
     def result(self) -> SlamResult:

@@ -1,0 +1,61 @@
+"""The local map tracking searches (ORB-SLAM2's ``Tracking::UpdateLocalKeyFrames``): the keyframes that observe
+what the last frame tracked, each followed by its best covisible neighbour, and a cache that follows every edit
+of the map."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from advslam.slam.features import Features
+from advslam.slam.map import Keyframe, Map
+
+
+def _map(n_keyframes: int = 7, n: int = 10) -> tuple[Map, list[Keyframe]]:
+    smap = Map()
+    kfs = []
+    for k in range(n_keyframes):
+        feats = Features(np.zeros((n, 2), np.float32), np.ones(n, np.float32), np.zeros((n, 32), np.uint8))
+        kfs.append(smap.add_keyframe(Keyframe(k, k, float(k), np.eye(4), feats, np.zeros((n, 2)), np.ones(n),
+                                              np.full(n, -1, np.int64))))
+    return smap, kfs
+
+
+def _seen_by(smap: Map, kfs: list[Keyframe], observers: list[int], kp: int) -> int:
+    lid = smap.add_landmark(np.zeros(3), np.zeros(32, np.uint8), kfs[observers[0]], kp)
+    for k in observers[1:]:
+        smap.observe(lid, kfs[k], kp)
+    return lid
+
+
+def test_tracking_keyframes_are_the_observers_of_the_tracked_points_and_their_best_neighbours():
+    smap, kfs = _map()
+    tracked = {_seen_by(smap, kfs, [1, 2], 0), _seen_by(smap, kfs, [2, 3], 1)}
+    _seen_by(smap, kfs, [3, 4], 2)  # keyframe 4 is covisible with 3 only
+    _seen_by(smap, kfs, [1, 5], 3)  # keyframe 5 with 1 only
+    shared = [_seen_by(smap, kfs, [2, 6], 4 + i) for i in range(2)]  # keyframe 6: 2's best neighbour
+
+    def ids(**kw):
+        return [kf.id for kf in smap.tracking_keyframes(kfs[0], tracked, **kw)]
+
+    # The reference first; then the observers, most tracked points first (ties: newest first); then, after
+    # each in that order, its best neighbour not yet taken.
+    assert ids() == [0, 2, 3, 1, 6, 4, 5]
+    assert ids(max_keyframes=5) == [0, 2, 3, 1, 6]
+    assert ids(max_keyframes=2) == [0, 2]
+    assert [kf.id for kf in smap.tracking_keyframes(kfs[0], set())] == [0]  # nothing tracked: the reference
+    # The neighbour ranking is cached, and every edit of the map refreshes it: without the two landmarks it
+    # shares with 6, keyframe 2 has no neighbour left to add (3 and 1 are in already).
+    for lid in shared:
+        smap.remove_landmark(lid)
+    assert ids() == [0, 2, 3, 1, 4, 5]
+    smap.observe(_seen_by(smap, kfs, [3], 6), kfs[6], 6)  # 3 and 6 now share one: 6 ranks above 4 (newer)
+    assert ids() == [0, 2, 3, 1, 6, 5]
+
+
+def test_without_a_tracked_frame_the_local_map_is_the_reference_and_its_covisible_keyframes():
+    smap, kfs = _map()
+    _seen_by(smap, kfs, [0, 1], 0)
+    _seen_by(smap, kfs, [0, 2], 1)
+    _seen_by(smap, kfs, [0, 2], 2)
+    assert [kf.id for kf in smap.local_keyframes(kfs[0], 10)] == [0, 2, 1]
+    assert [kf.id for kf in smap.local_keyframes(kfs[0], 2)] == [0, 2]
