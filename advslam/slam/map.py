@@ -12,7 +12,9 @@ Keyframes are keyed by id (ids grow with insertion and are never reused), so a c
 from __future__ import annotations
 
 import logging
+from collections import Counter
 from dataclasses import dataclass, field
+from itertools import chain
 
 import numpy as np
 
@@ -211,12 +213,11 @@ class Map:
 
     def covisible(self, kf: Keyframe) -> dict[int, int]:
         """Covisibility weights of ``kf``: keyframe id -> number of landmarks shared with it."""
-        counts: dict[int, int] = {}
-        for lid in kf.landmark_ids[kf.landmark_ids >= 0]:
-            for kid in self.landmarks[int(lid)].observations:
-                if kid != kf.id:
-                    counts[kid] = counts.get(kid, 0) + 1
-        return counts
+        # Counter's C loop over the observers (the same keys in the same first-seen order as a Python loop).
+        lms = self.landmarks
+        counts = Counter(chain.from_iterable(lms[lid].observations for lid in kf.landmark_ids.tolist() if lid >= 0))
+        counts.pop(kf.id, None)
+        return dict(counts)
 
     def neighbours(self, kf: Keyframe, min_shared: int = 15, fallback: bool = True) -> dict[int, int]:
         """ORB-SLAM2's covisibility-graph neighbours of ``kf``: the keyframes sharing at least ``min_shared``
