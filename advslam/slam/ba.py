@@ -119,19 +119,20 @@ def build_problem(smap, camera, window: int = 10, sigma_px: float = 1.0, huber_k
     lids, n_obs = np.unique(np.concatenate(seen), return_counts=True)
     # Only landmarks seen twice in the window constrain poses; the rest would just fit themselves.
     lids, n_obs = lids[n_obs >= min_obs], n_obs[n_obs >= min_obs]
-    ranked = lids[np.lexsort((lids, -n_obs))]
-    if max_landmarks is None:
-        max_landmarks = len(ranked)
-    # Every keyframe keeps a fair share of its landmarks: ranked by observers alone, the chosen would all be the
-    # old, much-seen ones, leaving the newest keyframe (whose landmarks only it and its predecessor see yet)
-    # with a handful of factors, and BA free to move it by centimetres.
-    rank_of = {lid: k for k, lid in enumerate(ranked.tolist())}
-    quota = max_landmarks // len(kfs)
-    share = [ranked[np.sort(np.array([rank_of[lid] for lid in ids.tolist() if lid in rank_of], np.int64))[:quota]]
-             for ids in seen]
-    picked = np.unique(np.concatenate(share))
-    rest = ranked[~np.isin(ranked, picked)][: max(max_landmarks - len(picked), 0)]
-    chosen = np.sort(np.concatenate([picked, rest]).astype(np.int64))
+    if max_landmarks is None or max_landmarks >= len(lids):
+        chosen = lids.astype(np.int64)  # every one (np.unique sorts): no cap to share out
+    else:
+        # Every keyframe keeps a fair share of its landmarks: ranked by observers alone, the chosen would all
+        # be the old, much-seen ones, leaving the newest keyframe (whose landmarks only it and its predecessor
+        # see yet) with a handful of factors, and BA free to move it by centimetres.
+        ranked = lids[np.lexsort((lids, -n_obs))]
+        rank_of = {lid: k for k, lid in enumerate(ranked.tolist())}
+        quota = max_landmarks // len(kfs)
+        share = [ranked[np.sort(np.array([rank_of[lid] for lid in ids.tolist() if lid in rank_of], np.int64))[:quota]]
+                 for ids in seen]
+        picked = np.unique(np.concatenate(share))
+        rest = ranked[~np.isin(ranked, picked)][: max(max_landmarks - len(picked), 0)]
+        chosen = np.sort(np.concatenate([picked, rest]).astype(np.int64))
     if not len(chosen):
         return None
     # Keyframes outside the window that observe the chosen landmarks: held, at most ``window`` of them, those
