@@ -3,8 +3,8 @@
 The covisibility graph is implicit in the observations (two keyframes are neighbours with the weight of the
 landmarks they share) and is read by :meth:`Map.covisible`, which is cheap at this map size, rather than kept
 as a second structure that every BA outlier removal would have to update; the neighbour rankings tracking asks
-for every frame are cached until the next edit of an observation (:attr:`Map.edits`). Landmarks count how often tracking
-predicted them visible and how often it found them, for ORB-SLAM2's culling (:meth:`Map.cull_landmarks`).
+for every frame are cached until the next edit of an observation (:attr:`Map.edits`). Landmarks count how often
+tracking predicted them visible and how often it found them, for ORB-SLAM2's culling (:meth:`Map.cull_landmarks`).
 Keyframes are keyed by id (ids grow with insertion and are never reused), so a culled keyframe
 (:meth:`Map.redundant_keyframe`, :meth:`Map.remove_keyframe`) leaves no gap that would shift the others.
 """
@@ -227,7 +227,8 @@ class Map:
         strong = {k: n for k, n in counts.items() if n >= min_shared}
         if strong or not fallback:
             return strong
-        return dict(sorted(counts.items(), key=lambda kv: (-kv[1], -kv[0]))[:1])
+        best = _ranked(counts)[:1]
+        return {k: counts[k] for k in best}
 
     def local_keyframes(self, ref: Keyframe, n: int) -> list[Keyframe]:
         """``ref`` and the ``n - 1`` keyframes sharing most landmarks with it (its covisibility neighbours)."""
@@ -239,13 +240,9 @@ class Map:
         landmarks ``tracked``: ``ref``, every keyframe observing one of them (those sharing most first), and
         after each of these its best covisible neighbour not yet taken, up to ``max_keyframes`` (ORB-SLAM2:
         80). Not carried over: the spanning tree's child and parent that ORB-SLAM2 also adds."""
-        counts: dict[int, int] = {}
-        for lid in tracked:
-            lm = self.landmarks.get(int(lid))
-            if lm is not None:
-                for kid in lm.observations:
-                    counts[kid] = counts.get(kid, 0) + 1
-        order = [ref.id] + [k for k in sorted(counts, key=lambda k: (-counts[k], -k)) if k != ref.id]
+        lms = self.landmarks
+        counts = Counter(chain.from_iterable(lms[lid].observations for lid in tracked if lid in lms))
+        order = [ref.id] + [k for k in _ranked(counts) if k != ref.id]
         order = order[:max_keyframes]
         taken = set(order)
         for kid in list(order):
@@ -265,8 +262,7 @@ class Map:
             self._neighbour_cache = (self._edits, {})
         ranked = self._neighbour_cache[1].get(kf.id)
         if ranked is None:
-            counts = self.covisible(kf)
-            ranked = self._neighbour_cache[1][kf.id] = sorted(counts, key=lambda k: (-counts[k], -k))
+            ranked = self._neighbour_cache[1][kf.id] = _ranked(self.covisible(kf))
         return ranked
 
     def local_landmarks(self, kfs: list[Keyframe]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -280,3 +276,9 @@ class Map:
         lms = [self.landmarks[i] for i in ids]
         return (np.asarray(ids, np.int64), np.stack([lm.position for lm in lms]),
                 np.stack([lm.descriptor for lm in lms]), np.array([lm.scale for lm in lms]))
+
+
+def _ranked(counts: dict[int, int]) -> list[int]:
+    """Keyframe ids by shared-landmark count, most first, ties newest first: the one order every covisibility
+    ranking of the map uses."""
+    return sorted(counts, key=lambda k: (-counts[k], -k))
