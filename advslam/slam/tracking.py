@@ -86,17 +86,16 @@ class KeypointIndex:
 
 
 def search_by_projection(camera: Camera, T_wc: np.ndarray, points: np.ndarray, descriptors: np.ndarray,
-                         keypoints: "KeypointIndex", kp_descriptors: np.ndarray, radius: float, ratio: float,
+                         keypoints: KeypointIndex, kp_descriptors: np.ndarray, radius: float, ratio: float,
                          max_distance: float, scales: np.ndarray | None = None,
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Match map points to keypoints near their projection into ``T_wc``.
 
     For a multi-scale front end (``keypoints.pyramid`` set; ``scales``: each map point's sigma at 1 m, NaN
-    where unknown) the search is ORB-SLAM2's
-    ``SearchByProjection`` does: a map point at depth z is predicted at level ``n = ceil(log_f(scales / z))``
-    (``MapPoint::PredictScale``, clipped to the pyramid), searches ``radius`` times that level's scale factor,
-    takes only keypoints of levels ``n - 1`` and ``n``, and applies the ratio test only when the two best
-    candidates share a level. Not carried over: the viewing-angle radius factor and the distance-range
+    where unknown) the search is ORB-SLAM2's ``SearchByProjection``: a map point at depth z is predicted at
+    level ``n = ceil(log_f(scales / z))`` (``MapPoint::PredictScale``, clipped to the pyramid), searches
+    ``radius`` times that level's scale factor, takes only keypoints of levels ``n - 1`` and ``n``, and
+    applies the ratio test only when the two best candidates share a level. Not carried over: the viewing-angle radius factor and the distance-range
     (frustum) test. Without a pyramid, every map point searches ``radius`` among all keypoints.
 
     Returns ``(i_kp, i_lm, visible)``: matched keypoint and map-point indices, and the mask of map points
@@ -146,7 +145,7 @@ def _nearest(tree: cKDTree, uv: np.ndarray, rows: np.ndarray, radius: float) -> 
     return np.repeat(rows, k).reshape(len(rows), k)[ok], idx[ok].astype(np.int64)
 
 
-def _candidates_by_level(keypoints: "KeypointIndex", uv: np.ndarray, rows: np.ndarray, sigma_pred: np.ndarray,
+def _candidates_by_level(keypoints: KeypointIndex, uv: np.ndarray, rows: np.ndarray, sigma_pred: np.ndarray,
                          radius: float):
     """ORB-SLAM2's candidates for a pyramid: a map point predicted at level n (``ceil`` of the log of its
     predicted sigma, as ``PredictScale``, clipped to the pyramid) gets the nearest keypoints of levels n - 1
