@@ -1,6 +1,8 @@
-"""The local map tracking searches (ORB-SLAM2's ``Tracking::UpdateLocalKeyFrames``): the keyframes that observe
-what the last frame tracked, each followed by its best covisible neighbour, and a cache that follows every edit
-of the map."""
+"""The map's own rules: landmark culling (ORB-SLAM2's ``LocalMapping::MapPointCulling``: only recent landmarks
+are on trial, and one that passed stays however rarely later frames find it: a revisit, a loop and the global
+BA need the old keyframes' points), and the local map tracking searches (``Tracking::UpdateLocalKeyFrames``:
+the keyframes that observe what the last frame tracked, each followed by its best covisible neighbour), with
+a cache that follows every edit of the map."""
 
 from __future__ import annotations
 
@@ -21,10 +23,36 @@ def _map(n_keyframes: int = 7, n: int = 10) -> tuple[Map, list[Keyframe]]:
 
 
 def _seen_by(smap: Map, kfs: list[Keyframe], observers: list[int], kp: int) -> int:
+    """A landmark at keypoint ``kp``, created by the first of ``observers`` and observed by the others."""
     lid = smap.add_landmark(np.zeros(3), np.zeros(32, np.uint8), kfs[observers[0]], kp)
     for k in observers[1:]:
         smap.observe(lid, kfs[k], kp)
     return lid
+
+
+def _landmark(smap: Map, kfs: list[Keyframe], created: int, observers: int, visible: int, found: int,
+              kp: int) -> int:
+    lid = _seen_by(smap, kfs, list(range(created, created + observers)), kp)
+    smap.landmarks[lid].visible, smap.landmarks[lid].found = visible, found
+    return lid
+
+
+def test_only_recent_landmarks_are_culled():
+    smap, kfs = _map()
+    old_rare = _landmark(smap, kfs, created=0, observers=2, visible=40, found=2, kp=0)  # found 5 %, but old
+    old_single = _landmark(smap, kfs, created=1, observers=1, visible=0, found=0, kp=1)  # past its trial
+    new_rare = _landmark(smap, kfs, created=5, observers=2, visible=12, found=2, kp=2)  # found 17 %, recent
+    new_good = _landmark(smap, kfs, created=5, observers=2, visible=12, found=6, kp=3)
+    judged_single = _landmark(smap, kfs, created=3, observers=1, visible=0, found=0, kp=4)  # 3 keyframes on
+    young_single = _landmark(smap, kfs, created=4, observers=1, visible=0, found=0, kp=5)  # 2: not yet
+    few_visible = _landmark(smap, kfs, created=6, observers=1, visible=9, found=0, kp=6)  # too few to judge
+    version = smap.version
+    assert smap.cull_landmarks(newest_kf=6) == 2
+    assert set(smap.landmarks) == {old_rare, old_single, new_good, young_single, few_visible}
+    assert new_rare not in smap.landmarks and judged_single not in smap.landmarks
+    assert kfs[5].landmark_ids[2] == -1 and kfs[6].landmark_ids[2] == -1  # its observations went with it
+    assert smap.version > version
+    assert smap.cull_landmarks(newest_kf=6) == 0 and smap.version == version + 1
 
 
 def test_tracking_keyframes_are_the_observers_of_the_tracked_points_and_their_best_neighbours():
