@@ -13,9 +13,10 @@ A parameter file (``params/*.yaml``) is::
 
 Every parameter must be declared in the notebook's ``parameters`` cell (papermill's ``inspect_notebook``),
 so a misspelt key is a :class:`ConfigError` before anything runs. Each job's executed notebook lands in
-``<out>/notebooks/<name>.ipynb`` with the hash of (notebook source, parameters) in its metadata: a job
-whose executed notebook exists with the same hash is skipped, so an interrupted batch resumes where it
-stopped. Notebooks are executed into a temporary name and renamed on success, so a crash never leaves a
+``<out>/notebooks/<name>.ipynb`` with the hash of (notebook source, parameters, code version) in its
+metadata: a job whose executed notebook exists with the same hash is skipped, so an interrupted batch resumes
+where it stopped, while a change to the package's code (:func:`advslam.runkey.code_version`) executes every job
+again instead of keeping notebooks whose numbers the new code would not give. Notebooks are executed into a temporary name and renamed on success, so a crash never leaves a
 half-written notebook under the final name (a failed one is kept as ``<name>.failed.ipynb``). Notebooks
 that declare ``figures_dir`` / ``runs_dir`` get ``<out>/figures/<name>`` / ``<out>/runs`` unless set. The scraps
 the notebooks glue (scrapbook) are collected into ``<out>/results.csv`` and ``<out>/results.json``.
@@ -46,6 +47,7 @@ import yaml
 
 from advslam.errors import ConfigError
 from advslam.provenance import atomic_write_json, atomic_write_text, git_sha, provenance, sha256_file, sha256_json
+from advslam.runkey import code_version
 
 logger = logging.getLogger(__name__)
 
@@ -76,7 +78,7 @@ class Job:
     name: str
     notebook: Path
     parameters: dict[str, Any]
-    key: str = ""  #: sha256 of (notebook source, parameters)
+    key: str = ""  #: sha256 of (notebook source, parameters, code version)
 
     def output(self, out: Path) -> Path:
         return Path(out) / "notebooks" / f"{self.name}.ipynb"
@@ -141,6 +143,7 @@ def load_config(path: str | Path, out: str | Path = "reports") -> BatchConfig:
         raise ConfigError(f"{path}: 'jobs' must be a non-empty list of {{notebook, parameters}} entries")
 
     cfg = BatchConfig(path, str(doc.get("description", "")), nb_dir, download, defaults)
+    code = code_version()
     available = sorted(p.stem for p in nb_dir.glob("*.ipynb"))
     declared_cache: dict[str, dict] = {}
     used_defaults: set[str] = set()
@@ -180,7 +183,7 @@ def load_config(path: str | Path, out: str | Path = "reports") -> BatchConfig:
         merged.update(params)
         auto = {"figures_dir": str(Path(out) / "figures" / name), "runs_dir": str(Path(out) / "runs")}
         merged.update({k: v for k, v in auto.items() if k in declared and k not in merged})
-        key = sha256_json({"notebook": sha256_file(nb_path), "parameters": merged})
+        key = sha256_json({"notebook": sha256_file(nb_path), "parameters": merged, "code": code})
         cfg.jobs.append(Job(name, nb_path, merged, key))
     unused = set(defaults) - used_defaults
     if unused:

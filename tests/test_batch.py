@@ -143,6 +143,19 @@ def test_batch_skips_resumes_and_collects(tmp_path: Path, nb_dir: Path) -> None:
     assert res == {"ok": "done", "crashy": "skipped"}
 
 
+def test_changed_code_reexecutes_finished_jobs(tmp_path: Path, nb_dir: Path, monkeypatch) -> None:
+    """A notebook executed by other code is not 'finished' for this code: its numbers may differ."""
+    import advslam.batch
+
+    out = tmp_path / "out"
+    params = _params(tmp_path, {"notebooks": str(nb_dir), "jobs": [{"notebook": "fake", "parameters": {"value": 2}}]})
+    assert [r.status for r in run_batch(params, out, workers=0, progress=False)] == ["done"]
+    assert [r.status for r in run_batch(params, out, workers=0, progress=False)] == ["skipped"]
+    monkeypatch.setattr(advslam.batch, "code_version", lambda: "another-version")
+    assert [r.status for r in run_batch(params, out, workers=0, progress=False)] == ["done"]
+    assert [r.status for r in run_batch(params, out, workers=0, progress=False)] == ["skipped"]
+
+
 def test_half_written_notebooks_are_ignored(tmp_path: Path, nb_dir: Path) -> None:
     out = tmp_path / "out"
     cfg = load_config(_params(tmp_path, {"notebooks": str(nb_dir), "jobs": [{"notebook": "fake"}]}), out)
