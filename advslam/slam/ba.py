@@ -162,7 +162,7 @@ def build_problem(smap, camera, window: int = 10, sigma_px: float = 1.0, huber_k
                                ).astype(float) * sigma_px if multi_scale else None
     return BAProblem(
         kf_ids=np.array([kf.id for kf in kfs]), poses=np.stack([kf.T_wc for kf in kfs]).astype(float),
-        lm_ids=chosen, points=np.stack([smap.landmarks[int(i)].position for i in chosen]).astype(float),
+        lm_ids=chosen, points=np.array([smap.landmarks[int(i)].position for i in chosen]).astype(float),
         obs_lm=np.concatenate(obs_lm), obs_kf=obs_kf_arr, obs_kp=obs_kp_arr,
         obs_uvz=uvz.astype(float), intrinsics=(camera.fx, camera.fy, camera.cx, camera.cy),
         sigma_px=sigma_px, obs_sigma=obs_sigma, huber_k=huber_k, max_iterations=max_iterations, n_fixed=n_fixed)

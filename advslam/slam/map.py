@@ -274,8 +274,9 @@ class Map:
             return np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, kfs[0].features.descriptors.shape[1]),
                                                                     kfs[0].features.descriptors.dtype), np.zeros(0)
         lms = [self.landmarks[i] for i in ids]
-        return (np.asarray(ids, np.int64), np.stack([lm.position for lm in lms]),
-                np.stack([lm.descriptor for lm in lms]), np.array([lm.scale for lm in lms]))
+        # np.array of equal-shape rows is np.stack's result at half its cost (thousands of rows every frame)
+        return (np.asarray(ids, np.int64), np.array([lm.position for lm in lms]),
+                np.array([lm.descriptor for lm in lms]), np.array([lm.scale for lm in lms]))
 
 
 def _ranked(counts: dict[int, int]) -> list[int]:

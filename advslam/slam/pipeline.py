@@ -790,7 +790,7 @@ class Slam:
             scored.sort(key=lambda e: (-e[0], -e[1]))
             for _, _, kf, kps, i_cur in scored[: c.reloc_candidates]:
                 ids = kf.landmark_ids[kps]
-                P = np.stack([self.map.landmarks[int(i)].position for i in ids])
+                P = np.array([self.map.landmarks[int(i)].position for i in ids])
                 t = time.perf_counter()
                 pnp = solve_pnp(self.camera, P, uv[i_cur], reproj_px=c.reproj_px, max_iters=c.ransac_iters,
                                 seed=c.seed)

@@ -181,33 +181,64 @@ class PoseFit:
     iterations: int  #: residual evaluations (a deterministic work count)
 
 
-def _residuals(x: np.ndarray, pc0: np.ndarray, obs: np.ndarray, stereo: np.ndarray, K: tuple) -> np.ndarray:
+def _transform(x: np.ndarray, pc0: np.ndarray) -> np.ndarray:
+    """``pc0`` moved by the left increment ``x`` (rotation vector, translation)."""
+    return Rotation.from_rotvec(x[:3]).apply(pc0) + x[3:]
+
+
+def _residuals(pc: np.ndarray, obs: np.ndarray, stereo: np.ndarray, K: tuple) -> np.ndarray:
+    """(u, v, u_R) reprojection residuals, (N, 3), of camera-frame points ``pc``."""
     fx, fy, cx, cy = K
-    pc = Rotation.from_rotvec(x[:3]).apply(pc0) + x[3:]
     z = np.maximum(pc[:, 2], 1e-3)  # behind the camera: a large residual, classified an outlier below
     u = fx * pc[:, 0] / z + cx
-    v = fy * pc[:, 1] / z + cy
-    r = np.stack([u - obs[:, 0], v - obs[:, 1], np.where(stereo, (u - BF / z) - obs[:, 2], 0.0)], axis=1)
+    r = np.empty((len(pc), 3))
+    r[:, 0] = u - obs[:, 0]
+    r[:, 1] = (fy * pc[:, 1] / z + cy) - obs[:, 1]
+    r[:, 2] = np.where(stereo, (u - BF / z) - obs[:, 2], 0.0)
     return r
 
 
-def _jacobian(x: np.ndarray, pc0: np.ndarray, stereo: np.ndarray, K: tuple) -> np.ndarray:
-    """d residual / d (rotation vector, translation), (3N, 6); the rotation part is that of a left
-    increment at ``x`` (``-[p]x``), exact at ``x = 0`` and close for the few-degree steps taken here."""
+def _jacobian(pc: np.ndarray, stereo: np.ndarray, K: tuple) -> np.ndarray:
+    """d residual / d (rotation vector, translation), (3N, 6), of camera-frame points ``pc``; the rotation part
+    is that of a left increment (``-[p]x``), exact at ``x = 0`` and close for the few-degree steps taken here.
+    Each row's derivative a by the point is (a_X, 0, a_Z) for u and u_R and (0, a_Y, a_Z) for v; by the
+    rotation it is a (-[p]x) = p x a, written out without the products with a's zero."""
     fx, fy, _, _ = K
-    pc = Rotation.from_rotvec(x[:3]).apply(pc0) + x[3:]
-    X, Y = pc[:, 0], pc[:, 1]
-    Z = np.maximum(pc[:, 2], 1e-3)
-    zero = np.zeros_like(Z)
-    du = np.stack([fx / Z, zero, -fx * X / Z ** 2], axis=1)  # d u / d (X, Y, Z)
-    dv = np.stack([zero, fy / Z, -fy * Y / Z ** 2], axis=1)
-    dr = du + np.stack([zero, zero, BF / Z ** 2], axis=1)
-    dr[~stereo] = 0.0
-    J = np.empty((len(pc), 3, 6))
-    for row, d in enumerate((du, dv, dr)):
-        J[:, row, :3] = np.cross(pc, d)  # d / dw of a row a: a (-[p]x) = p x a
-        J[:, row, 3:] = d
+    X, Y, Zp = pc[:, 0], pc[:, 1], pc[:, 2]
+    Z = np.maximum(Zp, 1e-3)
+    ux, uz = fx / Z, -fx * X / Z ** 2
+    vy, vz = fy / Z, -fy * Y / Z ** 2
+    rz = uz + BF / Z ** 2
+    J = np.zeros((len(pc), 3, 6))
+    for row, az in ((0, uz), (2, rz)):  # u and u_R: a = (ux, 0, az)
+        J[:, row, 0], J[:, row, 1], J[:, row, 2] = Y * az, Zp * ux - X * az, -(Y * ux)
+        J[:, row, 3], J[:, row, 5] = ux, az
+    J[:, 1, 0], J[:, 1, 1], J[:, 1, 2] = Y * vz - Zp * vy, -(X * vz), X * vy  # v: a = (0, vy, vz)
+    J[:, 1, 4], J[:, 1, 5] = vy, vz
+    J[~stereo, 2] = 0.0
     return J.reshape(-1, 6)
+
+
+class _PoseProblem:
+    """The residuals and Jacobian of one optimisation round for scipy: least_squares asks for both at each
+    accepted step, so the moved points of the last ``x`` are kept rather than computed twice."""
+
+    def __init__(self, pc0: np.ndarray, obs: np.ndarray, stereo: np.ndarray, sig: np.ndarray, K: tuple):
+        self.pc0, self.obs, self.stereo, self.K = pc0, obs, stereo, K
+        self.s_r, self.s_j = sig, np.repeat(sig, 3, axis=0)
+        self._x, self._pc = None, None
+
+    def _moved(self, x: np.ndarray) -> np.ndarray:
+        key = x.tobytes()
+        if key != self._x:
+            self._x, self._pc = key, _transform(x, self.pc0)
+        return self._pc
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        return (_residuals(self._moved(x), self.obs, self.stereo, self.K) / self.s_r).ravel()
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        return _jacobian(self._moved(x), self.stereo, self.K) / self.s_j
 
 
 def optimize_pose(camera: Camera, T_wc: np.ndarray, points: np.ndarray, uv: np.ndarray, z: np.ndarray,
@@ -232,21 +263,19 @@ def optimize_pose(camera: Camera, T_wc: np.ndarray, points: np.ndarray, uv: np.n
     for _ in range(rounds):
         if len(inl) < 3:
             break
-        pc0, ob, st = pc0_all[inl], obs[inl], stereo[inl]
-        s_r = sig[inl]  # per residual row (u, v, u_R); the Jacobian has three rows per correspondence
-        s_j = np.repeat(s_r, 3, axis=0)
-        sol = least_squares(lambda p: (_residuals(p, pc0, ob, st, K) / s_r).ravel(), x,
-                            jac=lambda p: _jacobian(p, pc0, st, K) / s_j, loss="huber",
+        # sigmas per residual row (u, v, u_R); the Jacobian has three rows per correspondence
+        prob = _PoseProblem(pc0_all[inl], obs[inl], stereo[inl], sig[inl], K)
+        sol = least_squares(prob.residuals, x, jac=prob.jacobian, loss="huber",
                             f_scale=float(np.sqrt(CHI2_STEREO)), max_nfev=max_nfev, method="trf", x_scale=1.0)
         x, nfev = sol.x, nfev + int(sol.nfev)
-        r = _residuals(x, pc0_all, obs, stereo, K)
-        pc_z = (Rotation.from_rotvec(x[:3]).apply(pc0_all) + x[3:])[:, 2]
-        inl = np.flatnonzero(((r ** 2).sum(axis=1) < gate) & (pc_z > DEPTH_MIN))
+        pc_all = _transform(x, pc0_all)
+        r = _residuals(pc_all, obs, stereo, K)
+        inl = np.flatnonzero(((r ** 2).sum(axis=1) < gate) & (pc_all[:, 2] > DEPTH_MIN))
     D = np.eye(4)
     D[:3, :3], D[:3, 3] = Rotation.from_rotvec(x[:3]).as_matrix(), x[3:]
     T_new = np.linalg.inv(D @ T_cw)
     if len(inl):
-        r = _residuals(x, pc0_all[inl], obs[inl], stereo[inl], K) / sig[inl]
+        r = _residuals(_transform(x, pc0_all[inl]), obs[inl], stereo[inl], K) / sig[inl]
         n_comp = 2 * len(inl) + int(stereo[inl].sum())
         rmse = float(np.sqrt((r ** 2).sum() / n_comp))
     else:
