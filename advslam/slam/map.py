@@ -65,6 +65,7 @@ class Map:
         self.version = 0  #: bumped whenever landmark positions or observations change in bulk (BA, culling)
         self._edits = 0  # bumped by every change of an observation: the covisibility cache's key
         self._neighbour_cache: tuple[int, dict[int, list[int]]] = (-1, {})
+        self._rows_cache: tuple[tuple[int, int], dict[int, tuple]] = ((-1, -1), {})
 
     def __len__(self) -> int:
         return len(self._keyframes)
@@ -266,17 +267,31 @@ class Map:
         return ranked
 
     def local_landmarks(self, kfs: list[Keyframe]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Ids, world positions, descriptors and scales of the landmarks the keyframes observe (deduplicated)."""
-        all_ids = np.concatenate([kf.landmark_ids[kf.landmark_ids >= 0] for kf in kfs])
-        _, first = np.unique(all_ids, return_index=True)
-        ids = [int(i) for i in all_ids[np.sort(first)]]  # first-seen order, as the keyframes list them
-        if not ids:
+        """Ids, world positions, descriptors and scales of the landmarks the keyframes observe (deduplicated,
+        in first-seen order as the keyframes list them)."""
+        # Each keyframe's rows are kept until the map changes: the local keyframes change with every frame's
+        # matches, while the map changes only at keyframes, BA and loops (thousands of landmarks a frame).
+        key = (self._edits, self.version)
+        if self._rows_cache[0] != key:
+            self._rows_cache = (key, {})
+        cache = self._rows_cache[1]
+        parts = []
+        for kf in kfs:
+            rows = cache.get(kf.id)
+            if rows is None:
+                ids = kf.landmark_ids[kf.landmark_ids >= 0].astype(np.int64)
+                lms = [self.landmarks[i] for i in ids.tolist()]
+                rows = cache[kf.id] = (ids, np.array([lm.position for lm in lms]),
+                                       np.array([lm.descriptor for lm in lms]), np.array([lm.scale for lm in lms]))
+            if len(rows[0]):
+                parts.append(rows)
+        if not parts:
             return np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, kfs[0].features.descriptors.shape[1]),
                                                                     kfs[0].features.descriptors.dtype), np.zeros(0)
-        lms = [self.landmarks[i] for i in ids]
-        # np.array of equal-shape rows is np.stack's result at half its cost (thousands of rows every frame)
-        return (np.asarray(ids, np.int64), np.array([lm.position for lm in lms]),
-                np.array([lm.descriptor for lm in lms]), np.array([lm.scale for lm in lms]))
+        all_ids = np.concatenate([p[0] for p in parts])
+        _, first = np.unique(all_ids, return_index=True)
+        sel = np.sort(first)
+        return tuple(np.concatenate([p[k] for p in parts])[sel] for k in range(4))
 
 
 def _ranked(counts: dict[int, int]) -> list[int]:
