@@ -44,6 +44,9 @@ MAX_CANDIDATES = 8
 def descriptor_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise distances of paired descriptors: Hamming bits for uint8, Euclidean for unit float vectors."""
     if a.dtype == np.uint8:
+        if a.shape[1] % 8 == 0:  # the same bit count over 8-byte words: an eighth of the elements
+            a = np.ascontiguousarray(a).view(np.uint64)
+            b = np.ascontiguousarray(b).view(np.uint64)
         return np.bitwise_count(np.bitwise_xor(a, b)).sum(axis=1, dtype=np.int64).astype(np.float64)
     cos = np.einsum("ij,ij->i", a.astype(np.float64), b.astype(np.float64))
     return np.sqrt(np.maximum(2.0 - 2.0 * cos, 0.0))
@@ -119,7 +122,7 @@ def search_by_projection(camera: Camera, T_wc: np.ndarray, points: np.ndarray, d
     kp_level = keypoints.level
     dist = descriptor_distance(descriptors[lm], kp_descriptors[kp])
     # Per map point: best and second-best candidate (ties broken by keypoint index, so runs are reproducible).
-    order = np.lexsort((kp, dist, lm))
+    order = _order_by(lm, dist, kp)
     lm, kp, dist = lm[order], kp[order], dist[order]
     first = np.flatnonzero(np.r_[True, lm[1:] != lm[:-1]])
     nxt = np.minimum(first + 1, len(dist) - 1)
@@ -133,6 +136,16 @@ def search_by_projection(camera: Camera, T_wc: np.ndarray, points: np.ndarray, d
     _, uniq = np.unique(kp[order], return_index=True)
     sel = np.sort(order[uniq])
     return kp[sel], lm[sel], visible
+
+
+def _order_by(lm: np.ndarray, dist: np.ndarray, kp: np.ndarray) -> np.ndarray:
+    """``np.lexsort((kp, dist, lm))``: by map point, then distance, then keypoint. Hamming distances are
+    small integers, so the three keys pack into one int64 and one argsort gives the same order (the
+    (map point, keypoint) pairs are distinct) at a third of lexsort's time."""
+    if len(lm) and dist.max() < 2 ** 15 and np.array_equal(dist, np.floor(dist)) and kp.max() < 2 ** 24 \
+            and lm.max() < 2 ** 24 and lm.min() >= 0 and kp.min() >= 0 and dist.min() >= 0:
+        return np.argsort((lm << 39) | (dist.astype(np.int64) << 24) | kp, kind="stable")
+    return np.lexsort((kp, dist, lm))
 
 
 def _nearest(tree: cKDTree, uv: np.ndarray, rows: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
