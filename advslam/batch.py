@@ -15,10 +15,11 @@ Every parameter must be declared in the notebook's ``parameters`` cell (papermil
 so a misspelt key is a :class:`ConfigError` before anything runs. Each job's executed notebook lands in
 ``<out>/notebooks/<name>.ipynb`` with the hash of (notebook source, parameters, code version) in its
 metadata: a job whose executed notebook exists with the same hash is skipped, so an interrupted batch resumes
-where it stopped, while a change to the package's code (:func:`advslam.runkey.code_version`) executes every job
-again instead of keeping notebooks whose numbers the new code would not give. Notebooks are executed into a temporary name and renamed on success, so a crash never leaves a
-half-written notebook under the final name (a failed one is kept as ``<name>.failed.ipynb``). Notebooks
-that declare ``figures_dir`` / ``runs_dir`` get ``<out>/figures/<name>`` / ``<out>/runs`` unless set. The scraps
+where it stopped, while a change to the package's code (:func:`advslam.runkey.package_version`: every module,
+comments and docstrings aside, and the numerical libraries' versions) executes every job again instead of
+keeping notebooks whose numbers the new code would not give. Notebooks are executed into a temporary name
+and renamed on success, so a crash never leaves a half-written notebook under the final name (a failed one is
+kept as ``<name>.failed.ipynb``). Notebooks that declare ``figures_dir`` / ``runs_dir`` get ``<out>/figures/<name>`` / ``<out>/runs`` unless set. The scraps
 the notebooks glue (scrapbook) are collected into ``<out>/results.csv`` and ``<out>/results.json``.
 
 Faults end in a result, not a traceback: a job whose Dask worker died more often than the scheduler allows
@@ -47,7 +48,7 @@ import yaml
 
 from advslam.errors import ConfigError
 from advslam.provenance import atomic_write_json, atomic_write_text, git_sha, provenance, sha256_file, sha256_json
-from advslam.runkey import code_version
+from advslam.runkey import package_version
 
 logger = logging.getLogger(__name__)
 
@@ -78,7 +79,7 @@ class Job:
     name: str
     notebook: Path
     parameters: dict[str, Any]
-    key: str = ""  #: sha256 of (notebook source, parameters, code version)
+    key: str = ""  #: sha256 of (notebook source, parameters, package version)
 
     def output(self, out: Path) -> Path:
         return Path(out) / "notebooks" / f"{self.name}.ipynb"
@@ -143,7 +144,7 @@ def load_config(path: str | Path, out: str | Path = "reports") -> BatchConfig:
         raise ConfigError(f"{path}: 'jobs' must be a non-empty list of {{notebook, parameters}} entries")
 
     cfg = BatchConfig(path, str(doc.get("description", "")), nb_dir, download, defaults)
-    code = code_version()
+    code = package_version()
     available = sorted(p.stem for p in nb_dir.glob("*.ipynb"))
     declared_cache: dict[str, dict] = {}
     used_defaults: set[str] = set()
@@ -559,7 +560,8 @@ def run_batch(params: str | Path, out: str | Path = "reports", *, scheduler: str
     finally:
         if (Path(out) / "notebooks").is_dir():  # something may have run
             collect_results(cfg.jobs, out)
-            # This invocation's own record (results.json keeps the scraps of every job, also earlier ones'):
+            # This invocation's own record (results.json keeps the scraps of every job this code finished, also
+            # in earlier invocations; a notebook of other code is not collected):
             # its wall time, where it ran and which jobs it executed rather than found done. The record of an
             # earlier invocation into the same directory is kept as batch.N.json, so a resumed batch still
             # says which invocation ran each job and how long it took.

@@ -106,3 +106,13 @@ def code_version() -> str:
     for name in sorted(versions):
         h.update(f"{name}=={versions[name]}".encode())
     return h.hexdigest()[:16]
+
+
+@lru_cache(maxsize=1)
+def package_version() -> str:
+    """:func:`code_version` widened to every module of the package (first 16 hex): what an executed notebook's
+    scraps and figures depend on (the notebooks also compute with ``study``, ``stats``, ``breakpoints`` and
+    ``whitebox`` and draw with ``figures``), so a batch keys its finished notebooks on it."""
+    h = hashlib.sha256(code_version().encode())
+    h.update(sources_version(Path(advslam.__file__).parent, (".",)).encode())
+    return h.hexdigest()[:16]

@@ -151,7 +151,7 @@ def test_changed_code_reexecutes_finished_jobs(tmp_path: Path, nb_dir: Path, mon
     params = _params(tmp_path, {"notebooks": str(nb_dir), "jobs": [{"notebook": "fake", "parameters": {"value": 2}}]})
     assert [r.status for r in run_batch(params, out, workers=0, progress=False)] == ["done"]
     assert [r.status for r in run_batch(params, out, workers=0, progress=False)] == ["skipped"]
-    monkeypatch.setattr(advslam.batch, "code_version", lambda: "another-version")
+    monkeypatch.setattr(advslam.batch, "package_version", lambda: "another-version")
     assert [r.status for r in run_batch(params, out, workers=0, progress=False)] == ["done"]
     assert [r.status for r in run_batch(params, out, workers=0, progress=False)] == ["skipped"]
 
