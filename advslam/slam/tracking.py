@@ -99,7 +99,8 @@ def search_by_projection(camera: Camera, T_wc: np.ndarray, points: np.ndarray, d
     level ``n = ceil(log_f(scales / z))`` (``MapPoint::PredictScale``, clipped to the pyramid), searches
     ``radius`` times that level's scale factor, takes only keypoints of levels ``n - 1`` and ``n``, and
     applies the ratio test only when the two best candidates share a level. Not carried over: the viewing-angle
-    radius factor and the distance-range (frustum) test. Without a pyramid, every map point searches ``radius`` among all keypoints.
+    radius factor and the distance-range (frustum) test. Without a pyramid, every map point searches ``radius``
+    among all keypoints.
 
     Returns ``(i_kp, i_lm, visible)``: matched keypoint and map-point indices, and the mask of map points
     that project inside the image in front of the camera (ORB-SLAM2's "visible" count for point culling).
