@@ -114,6 +114,8 @@ def test_a_run_that_culls_keeps_every_frame_pose_and_the_protected_keyframes(xyz
     live = {kf.id for kf in slam.map.keyframes}
     assert all(r.ref_keyframe in live for r in res.records if r.tracked)
     assert np.isfinite(res.poses).all() and res.tracked.all()
+    # The covisibility graph kept through the cullings is the one the observations give.
+    assert slam.map.covisibility_graph() == {kf.id: slam.map.covisible(kf) for kf in slam.map.keyframes}
 
 
 def test_culling_off_culls_nothing(xyz_head):

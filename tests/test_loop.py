@@ -256,6 +256,8 @@ def test_correction_moves_landmarks_with_their_keyframe_and_fuses(rpy_run):
     for old, new in corr.fusions.items():  # a fused landmark is gone, its observations are the loop's
         assert old not in run.map.landmarks or not run.map.landmarks[old].observations.get(c.query_id)
     assert corr.error_after < corr.error_before
+    # The covisibility graph kept through the fusions, BA removals and cullings is the one the observations give.
+    assert run.map.covisibility_graph() == {kf.id: run.map.covisible(kf) for kf in run.map.keyframes}
 
 
 def test_no_false_loop_along_a_repeated_texture(brick_wall):

@@ -6,6 +6,8 @@ a cache that follows every edit of the map."""
 
 from __future__ import annotations
 
+from collections import Counter
+
 import numpy as np
 
 from advslam.slam.features import Features
@@ -87,3 +89,49 @@ def test_without_a_tracked_frame_the_local_map_is_the_reference_and_its_covisibl
     _seen_by(smap, kfs, [0, 2], 2)
     assert [kf.id for kf in smap.local_keyframes(kfs[0], 10)] == [0, 2, 1]
     assert [kf.id for kf in smap.local_keyframes(kfs[0], 2)] == [0, 2]
+
+
+def _graph_as_counted(smap: Map) -> dict[int, dict[int, int]]:
+    return {kf.id: smap.covisible(kf) for kf in smap.keyframes}
+
+
+def test_the_kept_covisibility_graph_follows_every_edit():
+    """The graph kept edit by edit equals the one counted afresh from the observations after each of a random
+    run of observations, removals, landmark deletions, fusions and keyframe removals."""
+    rng = np.random.default_rng(0)
+    smap, kfs = _map(n_keyframes=8, n=40)
+    done, edges = Counter(), []
+    for step in range(400):
+        live = [kf for kf in kfs if kf.id in smap]
+        op = int(rng.choice(6, p=[0.3, 0.25, 0.15, 0.1, 0.15, 0.05]))
+        kf = live[rng.integers(len(live))]
+        free = np.flatnonzero(kf.landmark_ids < 0)
+        if op <= 1 and len(free):  # a new landmark, seen by a few more keyframes
+            others = [k.id for k in live if k.id != kf.id]
+            observers = [kf.id, *rng.choice(others, size=min(len(others), int(rng.integers(0, 4))), replace=False)]
+            kp = int(free[0])
+            lid = smap.add_landmark(np.zeros(3), np.zeros(32, np.uint8), kf, kp)
+            for k in observers[1:]:
+                other = smap.keyframe(k)
+                if other.landmark_ids[kp] < 0:
+                    smap.observe(lid, other, kp)
+        elif smap.landmarks:
+            lid = list(smap.landmarks)[rng.integers(len(smap.landmarks))]
+            if op == 2:
+                smap.remove_observation(lid, next(iter(smap.landmarks[lid].observations)))
+            elif op == 3:
+                smap.remove_landmark(lid)
+            elif op == 4:
+                smap.merge_landmarks(list(smap.landmarks)[rng.integers(len(smap.landmarks))], lid)
+            elif len(live) > 4 and kf.id != 0:
+                smap.remove_keyframe(kf.id)
+            else:
+                continue
+        else:
+            continue
+        done[op] += 1
+        graph = smap.covisibility_graph()
+        assert graph == _graph_as_counted(smap), f"step {step}, op {op}"
+        edges.append(sum(map(len, graph.values())))
+    # Every kind of edit happened, on a graph with edges most of the time.
+    assert all(done[op] for op in range(6)) and np.median(edges) > 10, (done, np.median(edges))

@@ -1,9 +1,11 @@
 """The map: keyframes (the relocalization database) and the 3D landmarks they observe.
 
-The covisibility graph is implicit in the observations (two keyframes are neighbours with the weight of the
-landmarks they share) and is read by :meth:`Map.covisible`, which is cheap at this map size, rather than kept
-as a second structure that every BA outlier removal would have to update; the neighbour rankings tracking asks
-for every frame are cached until the next edit of an observation (:attr:`Map.edits`). Landmarks count how often
+The covisibility graph (two keyframes are neighbours with the weight of the landmarks they share) is kept up to
+date by every change of an observation, as ORB-SLAM2's ``UpdateConnections`` keeps its keyframes' connections:
+tracking ranks the neighbours of up to 80 keyframes every frame, and recounting them from the observations after
+each edit cost more than the rest of the local map. A keyframe's ranking is recomputed only when its own
+connections changed. :meth:`Map.covisible` still counts from the observations, in their first-seen order, for
+callers whose results follow that order. Landmarks count how often
 tracking predicted them visible and how often it found them, for ORB-SLAM2's culling (:meth:`Map.cull_landmarks`).
 Keyframes are keyed by id (ids grow with insertion and are never reused), so a culled keyframe
 (:meth:`Map.redundant_keyframe`, :meth:`Map.remove_keyframe`) leaves no gap that would shift the others.
@@ -63,8 +65,9 @@ class Map:
         self.next_keyframe_id = 0  #: the id the next keyframe gets
         self.n_culled = 0  #: keyframes removed as redundant
         self.version = 0  #: bumped whenever landmark positions or observations change in bulk (BA, culling)
-        self._edits = 0  # bumped by every change of an observation: the covisibility cache's key
-        self._neighbour_cache: tuple[int, dict[int, list[int]]] = (-1, {})
+        self._edits = 0  # bumped by every change of an observation: the caches' key
+        self._graph: dict[int, dict[int, int]] = {}  # keyframe id -> {covisible keyframe id: shared landmarks}
+        self._ranked_cache: dict[int, list[int]] = {}  # keyframe id -> its neighbours, ranked (dropped on change)
         self._rows_cache: tuple[tuple[int, int], dict[int, tuple]] = ((-1, -1), {})
 
     def __len__(self) -> int:
@@ -90,6 +93,7 @@ class Map:
         if kf.id < self.next_keyframe_id:
             raise ValueError(f"keyframe id {kf.id} is not new (the next free id is {self.next_keyframe_id})")
         self._keyframes[int(kf.id)] = kf
+        self._graph[int(kf.id)] = {}
         self.next_keyframe_id = int(kf.id) + 1
         self._edits += 1
         return kf
@@ -100,6 +104,8 @@ class Map:
         for kp in kf.observed():
             self.remove_observation(int(kf.landmark_ids[kp]), kf.id)
         del self._keyframes[int(kf_id)]
+        del self._graph[int(kf_id)]  # empty now: its observations are gone
+        self._ranked_cache.pop(int(kf_id), None)
         self._edits += 1
         self.n_culled += 1
         self.version += 1
@@ -151,6 +157,7 @@ class Map:
         lm = self.landmarks[lid]
         if kf.id in lm.observations:  # two keypoints matched one landmark: keep the first
             return
+        self._connect(kf.id, lm.observations, +1)
         lm.observations[kf.id] = kp
         lm.descriptor = kf.features.descriptors[kp]
         kf.landmark_ids[kp] = lid
@@ -161,6 +168,7 @@ class Map:
         if lm is None or kf_id not in lm.observations:
             return
         kp = lm.observations.pop(kf_id)
+        self._connect(kf_id, lm.observations, -1)
         self._keyframes[kf_id].landmark_ids[kp] = -1
         self._edits += 1
         if not lm.observations:
@@ -171,6 +179,7 @@ class Map:
         if lm is None:
             return
         self._edits += 1
+        self._disconnect_all(lm.observations)
         for kid, kp in lm.observations.items():
             self._keyframes[kid].landmark_ids[kp] = -1
 
@@ -180,6 +189,7 @@ class Map:
             return
         lm_drop = self.landmarks.pop(drop)
         self._edits += 1
+        self._disconnect_all(lm_drop.observations)
         for kid, kp in lm_drop.observations.items():
             kf = self._keyframes[kid]
             kf.landmark_ids[kp] = -1
@@ -188,6 +198,26 @@ class Map:
         lm = self.landmarks[keep]
         lm.visible += lm_drop.visible
         lm.found += lm_drop.found
+
+    def _connect(self, kf_id: int, observers, delta: int) -> None:
+        """``kf_id`` gains (+1) or loses (-1) one shared landmark with each of ``observers`` (not itself)."""
+        graph, mine = self._graph, self._graph[kf_id]
+        for other in observers:
+            if other == kf_id:
+                continue
+            for a, b, edges in ((kf_id, other, mine), (other, kf_id, graph[other])):
+                n = edges.get(b, 0) + delta
+                if n:
+                    edges[b] = n
+                else:
+                    del edges[b]
+                self._ranked_cache.pop(a, None)
+
+    def _disconnect_all(self, observations: dict[int, int]) -> None:
+        """A landmark seen by ``observations`` goes: every pair of its observers shares one landmark fewer."""
+        kids = list(observations)
+        for i, kid in enumerate(kids):
+            self._connect(kid, kids[i + 1:], -1)
 
     def cull_landmarks(self, newest_kf: int, min_found_ratio: float = 0.25, min_visible: int = 10,
                        min_observations: int = 2, after_keyframes: int = 3) -> int:
@@ -257,14 +287,18 @@ class Map:
         return [self._keyframes[k] for k in order]
 
     def _ranked_neighbours(self, kf: Keyframe) -> list[int]:
-        """Ids of the keyframes sharing landmarks with ``kf``, most shared first (ties: newest first); kept
-        until the map changes (tracking asks for the same keyframes' neighbours frame after frame)."""
-        if self._neighbour_cache[0] != self._edits:
-            self._neighbour_cache = (self._edits, {})
-        ranked = self._neighbour_cache[1].get(kf.id)
+        """Ids of the keyframes sharing landmarks with ``kf``, most shared first (ties: newest first), from the
+        covisibility graph; kept until ``kf``'s connections change (tracking asks for the same keyframes'
+        neighbours frame after frame)."""
+        ranked = self._ranked_cache.get(kf.id)
         if ranked is None:
-            ranked = self._neighbour_cache[1][kf.id] = _ranked(self.covisible(kf))
+            ranked = self._ranked_cache[kf.id] = _ranked(self._graph[kf.id])
         return ranked
+
+    def covisibility_graph(self) -> dict[int, dict[int, int]]:
+        """The kept covisibility graph, keyframe id -> {neighbour id: shared landmarks} (a copy); equal to
+        :meth:`covisible` of every keyframe, which counts it afresh."""
+        return {k: dict(v) for k, v in self._graph.items()}
 
     def local_landmarks(self, kfs: list[Keyframe]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Ids, world positions, descriptors and scales of the landmarks the keyframes observe (deduplicated,
