@@ -5,8 +5,8 @@ date by every change of an observation, as ORB-SLAM2's ``UpdateConnections`` kee
 tracking ranks the neighbours of up to 80 keyframes every frame, and recounting them from the observations after
 each edit cost more than the rest of the local map. A keyframe's ranking is recomputed only when its own
 connections changed. :meth:`Map.covisible` still counts from the observations, in their first-seen order, for
-callers whose results follow that order. Landmarks count how often
-tracking predicted them visible and how often it found them, for ORB-SLAM2's culling (:meth:`Map.cull_landmarks`).
+callers whose results follow that order. Landmarks count how often tracking predicted them visible and how often
+it found them, for ORB-SLAM2's culling (:meth:`Map.cull_landmarks`).
 Keyframes are keyed by id (ids grow with insertion and are never reused), so a culled keyframe
 (:meth:`Map.redundant_keyframe`, :meth:`Map.remove_keyframe`) leaves no gap that would shift the others.
 """
