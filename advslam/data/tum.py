@@ -26,7 +26,11 @@ from advslam.errors import DataError
 
 logger = logging.getLogger(__name__)
 
-#: TUM's associate.py default: rgb and depth closer than this (seconds) may be paired.
+#: TUM's associate.py default: rgb and depth closer than this (seconds) may be paired. The pairs are used as
+#: they are, as ORB-SLAM2 and the TUM tools use them: re-expressing each depth image at its colour image's
+#: time with the groundtruth motion (an oracle; offsets of 5.5 ms mean, 13.6 ms max on the fr1_rpy head)
+#: did not lower the ATE (xfeat/full, seed 0: 0.0268 m as recorded, 0.0273 rotation only, 0.0277 full
+#: motion; ``benchmarks/depth_sync.py``), so an estimated compensation would not either.
 MAX_DIFFERENCE = 0.02
 #: Groundtruth is interpolated only between samples closer than this (seconds) to each other.
 MAX_GT_GAP = 0.1
