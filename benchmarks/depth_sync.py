@@ -30,7 +30,7 @@ METRICS = ("ate_rmse_se3_m", "untracked_pct", "false_tracked_pct")
 def warp_depth(depth: np.ndarray, K: np.ndarray, T_cd: np.ndarray) -> np.ndarray:
     """``depth`` (metres) seen from the depth pose, re-rendered in a camera at ``T_cd`` (depth -> colour) of the
     same intrinsics: Open3D's back-projection and z-buffered projection. Where the view is magnified, a few
-    pixels receive no point and are left without depth (as the Kinect leaves some): 10 % at a 5 % zoom, well
+    pixels receive no point and are left without depth (as the Kinect leaves some): 10 % at a 5 % zoom,
     under 1 % (0.2 % mean) for the motion over an RGB-depth offset on the fr1_rpy head."""
     import open3d as o3d
 
