@@ -2,7 +2,7 @@
 
     python benchmarks/slam_accuracy.py [SEQ_DIR ...] [--features xfeat,orb] [--profiles full,orbslam2,vo]
                                        [--seed 0 [--seed 1 ...]] [--synth-frames 150] [--set KEY=VALUE ...]
-                                       [--ablation]
+                                       [--ablation] [--revisit]
 
 Default sequences: the shared fr1_xyz head (150 frames) and fr1_rpy head (200 frames) under
 ``$ADVSLAM_SHARED/data/tum/``, and the synthetic sequence (``advslam.data.synth``, seed 0, rendered into the
@@ -15,7 +15,10 @@ robustness goal of issue 10. ``--set`` overrides a :class:`SlamConfig` field for
 (an ablation: ``--set cull_keyframes=false``); values are read as JSON, else taken as strings.
 ``--ablation`` runs the ladder of :data:`advslam.slam.profiles.ABLATION` instead of ``--profiles`` (odometry
 only, PnP only, PnP + odometry, + BA, + local map, + loop closure = ``full``); the JSON's third level is then
-the step.
+the step. ``--revisit`` plays each sequence forward and then backward (re-stamped at its median frame
+interval, the groundtruth with it), so that every place is seen twice: a probe of map reuse, loop closure and
+relocalisation on real frames, which the short heads otherwise do not show (the judged full sequences
+revisit their scenes for 700-800 frames). Its sequences are named ``<name>_revisit``.
 """
 
 from __future__ import annotations
@@ -23,7 +26,9 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +47,22 @@ def _sequences(args, ap) -> list[Path]:
     if root is None:
         ap.error("no SEQ_DIR given and ADVSLAM_SHARED is not set")
     return [root / "data/tum" / h for h in HEADS] + [ensure_synthetic(frames=args.synth_frames, seed=0)]
+
+
+def revisit(frames: list, gt_dir: Path, name: str) -> tuple[list, Path]:
+    """``frames`` then the same frames backwards (the last not twice), re-stamped at the median frame interval
+    from the first timestamp, and a groundtruth file for them in ``gt_dir`` (frames without groundtruth have
+    none there either)."""
+    from advslam.eval.metrics import write_tum
+
+    order = list(range(len(frames))) + list(range(len(frames) - 2, -1, -1))
+    ts = np.array([f.timestamp for f in frames])
+    dt = float(np.median(np.diff(ts))) if len(ts) > 1 else 1 / 30
+    out = [frames[i].replace(index=k, timestamp=ts[0] + k * dt) for k, i in enumerate(order)]
+    have = [f for f in out if f.pose is not None]
+    gt_path = gt_dir / f"{name}_revisit_groundtruth.txt"
+    write_tum(gt_path, np.array([f.timestamp for f in have]), [f.pose for f in have])
+    return out, gt_path
 
 
 def _overrides(pairs: list[str], ap) -> dict:
@@ -76,6 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--synth-frames", type=int, default=150)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a SlamConfig field")
     ap.add_argument("--ablation", action="store_true", help="run the ablation ladder instead of --profiles")
+    ap.add_argument("--revisit", action="store_true", help="play each sequence forward, then backward")
     args = ap.parse_args(argv)
     overrides = _overrides(args.set, ap)
     # (label, profile, switches): a profile's own defaults, or an ablation step's switches over ``full``.
@@ -84,30 +106,38 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING)
     seeds = args.seed or [0]
     out: dict = {}
-    for seq_dir in _sequences(args, ap):
-        seq = TumSequence(seq_dir)
-        frames = list(seq)
-        name = seq_dir.name
-        for fe in args.features.split(","):
-            for label, prof, switches in variants:
-                runs = []
-                for seed in seeds:
-                    cfg = SlamConfig(features=fe, profile=prof, seed=seed, **{**switches, **overrides})
-                    res = run_slam(frames, seq.camera, cfg, gt_path=seq.groundtruth_path, progress=False,
-                                   prefetch=True)
-                    m = {k: float(res.metrics[k]) for k in METRICS}
-                    m.update(n_keyframes=res.n_keyframes, n_culled_keyframes=res.n_culled_keyframes,
-                             n_loop_corrections=res.n_loop_corrections)
-                    runs.append(m)
-                    print(f"{name} {fe} {label} seed={seed}: " + " ".join(f"{k}={v:.4f}" for k, v in m.items()),
-                          file=sys.stderr, flush=True)
-                if len(runs) == 1:
-                    entry = runs[0]
-                else:
-                    entry = {k: [r[k] for r in runs] for k in runs[0]}
-                    ate = np.array(entry["ate_rmse_se3_m"])
-                    entry.update(ate_mean=float(ate.mean()), ate_spread_pct=float(100 * np.ptp(ate) / ate.mean()))
-                out.setdefault(name, {}).setdefault(fe, {})[label] = entry
+    gt_dir = Path(tempfile.mkdtemp(prefix="slam_accuracy_"))  # the revisits' groundtruth
+    try:
+        for seq_dir in _sequences(args, ap):
+            seq = TumSequence(seq_dir)
+            frames = list(seq)
+            name = seq_dir.name
+            gt_path = seq.groundtruth_path
+            if args.revisit:
+                frames, gt_path = revisit(frames, gt_dir, name)
+                name += "_revisit"
+            for fe in args.features.split(","):
+                for label, prof, switches in variants:
+                    runs = []
+                    for seed in seeds:
+                        cfg = SlamConfig(features=fe, profile=prof, seed=seed, **{**switches, **overrides})
+                        res = run_slam(frames, seq.camera, cfg, gt_path=gt_path, progress=False,
+                                       prefetch=True)
+                        m = {k: float(res.metrics[k]) for k in METRICS}
+                        m.update(n_keyframes=res.n_keyframes, n_culled_keyframes=res.n_culled_keyframes,
+                                 n_loop_corrections=res.n_loop_corrections)
+                        runs.append(m)
+                        print(f"{name} {fe} {label} seed={seed}: " + " ".join(f"{k}={v:.4f}" for k, v in m.items()),
+                              file=sys.stderr, flush=True)
+                    if len(runs) == 1:
+                        entry = runs[0]
+                    else:
+                        entry = {k: [r[k] for r in runs] for k in runs[0]}
+                        ate = np.array(entry["ate_rmse_se3_m"])
+                        entry.update(ate_mean=float(ate.mean()), ate_spread_pct=float(100 * np.ptp(ate) / ate.mean()))
+                    out.setdefault(name, {}).setdefault(fe, {})[label] = entry
+    finally:
+        shutil.rmtree(gt_dir, ignore_errors=True)
     print(json.dumps(out))
     return 0
 

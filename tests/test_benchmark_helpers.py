@@ -1,4 +1,5 @@
-"""The depth re-rendering of benchmarks/depth_sync.py (the RGB-depth offset oracle)."""
+"""The helpers of the benchmarks: depth_sync.py's depth re-rendering (the RGB-depth offset oracle) and
+slam_accuracy.py's forward-then-backward revisit."""
 
 import sys
 from pathlib import Path
@@ -7,6 +8,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from depth_sync import warp_depth  # noqa: E402
+from slam_accuracy import revisit  # noqa: E402
+
+from advslam.data.tum import Frame, read_groundtruth  # noqa: E402
 
 K = np.array([[517.3, 0, 318.6], [0, 516.5, 255.3], [0, 0, 1.0]])
 
@@ -42,3 +46,20 @@ def test_a_rotation_shifts_the_image_by_f_times_the_angle():
     cols = np.flatnonzero((warp_depth(d, K, T_cd)[255] > 0))
     shift = cols.mean() - 319.5
     assert abs(shift - K[0, 0] * np.tan(a)) < 1.5  # ~9 px to the right
+
+
+def test_revisit_plays_forward_then_backward_with_its_groundtruth(tmp_path):
+    def pose(x):
+        T = np.eye(4)
+        T[0, 3] = x
+        return T
+
+    frames = [Frame(index=i, timestamp=100.0 + i / 30, rgb=np.full((2, 2, 3), i, np.uint8),
+                    depth=np.ones((2, 2), np.float32), pose=None if i == 1 else pose(0.1 * i)) for i in range(3)]
+    out, gt = revisit(frames, tmp_path, "seq")
+    assert [int(f.rgb[0, 0, 0]) for f in out] == [0, 1, 2, 1, 0]
+    assert [f.index for f in out] == [0, 1, 2, 3, 4]
+    np.testing.assert_allclose(np.diff([f.timestamp for f in out]), 1 / 30)
+    ts, poses = read_groundtruth(gt)
+    np.testing.assert_allclose(ts, [out[k].timestamp for k in (0, 2, 4)])  # the frame without a pose has none
+    np.testing.assert_allclose(poses[:, 0], [0.0, 0.2, 0.0], atol=1e-9)
