@@ -5,8 +5,9 @@ description: >
   `--workers 2` keeps both cores busy to the end; `reports/README.md` (section Batch) gives the wall time and
   each job's minutes. The All-frames grid runs on the whole 150-frame head; the schedule, targeted and depth
   notebooks on its first 60 frames and the transfer matrix on 20 (ALIKED and DISK track at ~1 and ~0.5
-  frames/s on one core), with fewer rates, depth budgets and targeted eps than params/paper.yaml: about 2 h
-  of notebook time, i.e. ~1 h on 2 cores, of which the two PGD-heavy jobs (10, 11) are 1.5 h.
+  frames/s on one core), with fewer rates, depth budgets and targeted eps than params/paper.yaml: about 5.7 h
+  of notebook time, i.e. ~3 h on 2 cores (measured at 1e1b8b5 with an empty run cache), of which the two
+  PGD-heavy jobs (10, 11) are 100 and 118 min, side by side first, and the other eleven 64 min after them.
 defaults:
   frames: 150
   features: xfeat
