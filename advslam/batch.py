@@ -552,26 +552,40 @@ def run_batch(params: str | Path, out: str | Path = "reports", *, scheduler: str
         download_sequences(cfg.download, data_dir)
     results: list[JobResult] = []
     started, t0 = time.strftime("%Y-%m-%dT%H:%M:%S%z"), time.perf_counter()
+    out_dir = Path(out)
+    archived = False
+
+    def record(interrupted: bool) -> None:
+        # This invocation's own record (results.json keeps the scraps of every job this code finished, also in
+        # earlier invocations; a notebook of other code is not collected): its wall time, where it ran and which
+        # jobs it executed rather than found done. The record of an earlier invocation into the same directory
+        # is kept as batch.N.json, so a resumed batch still says which invocation ran each job and how long it
+        # took. It is rewritten as each job ends, so a batch killed outright (its machine shut down) still
+        # leaves the record of the jobs it finished, marked interrupted.
+        nonlocal archived
+        if not archived:
+            archive_batch_record(out_dir)
+            archived = True
+        atomic_write_json(out_dir / "batch.json",
+                          {"params_file": str(cfg.path), "params_sha256": sha256_file(cfg.path),
+                           "started": started, "wall_seconds": round(time.perf_counter() - t0, 1),
+                           "interrupted": interrupted, "jobs_planned": [j.name for j in jobs],
+                           "workers": workers, "scheduler": scheduler, "machine": provenance()["machine"],
+                           "git_sha": git_sha(),
+                           "jobs": [asdict(r) for r in sorted(results, key=lambda r: r.name)]})
+
+    def on_result(res: JobResult) -> None:
+        results.append(res)
+        record(interrupted=True)  # until the last job: the batch may yet be killed
+
     interrupted = True  # until run_jobs returns: Ctrl-C, a lost scheduler
     try:
         run_jobs(jobs, out, scheduler=scheduler, workers=workers, cwd=cwd, force=force, progress=progress,
-                 on_result=results.append, connect_timeout=connect_timeout,
+                 on_result=on_result, connect_timeout=connect_timeout,
                  no_workers_timeout=no_workers_timeout)
         interrupted = False
     finally:
-        if (Path(out) / "notebooks").is_dir():  # something may have run
+        if (out_dir / "notebooks").is_dir():  # something may have run
             collect_results(cfg.jobs, out)
-            # This invocation's own record (results.json keeps the scraps of every job this code finished, also
-            # in earlier invocations; a notebook of other code is not collected):
-            # its wall time, where it ran and which jobs it executed rather than found done. The record of an
-            # earlier invocation into the same directory is kept as batch.N.json, so a resumed batch still
-            # says which invocation ran each job and how long it took.
-            archive_batch_record(Path(out))
-            atomic_write_json(Path(out) / "batch.json",
-                              {"params_file": str(cfg.path), "params_sha256": sha256_file(cfg.path),
-                               "started": started, "wall_seconds": round(time.perf_counter() - t0, 1),
-                               "interrupted": interrupted, "jobs_planned": [j.name for j in jobs],
-                               "workers": workers, "scheduler": scheduler, "machine": provenance()["machine"],
-                               "git_sha": git_sha(),
-                               "jobs": [asdict(r) for r in sorted(results, key=lambda r: r.name)]})
+            record(interrupted)
     return results

@@ -143,6 +143,36 @@ def test_batch_skips_resumes_and_collects(tmp_path: Path, nb_dir: Path) -> None:
     assert res == {"ok": "done", "crashy": "skipped"}
 
 
+def test_the_record_is_written_as_jobs_finish(tmp_path: Path, nb_dir: Path, monkeypatch) -> None:
+    """A batch killed outright (no finally runs) must still leave the record of the jobs it finished."""
+    out = tmp_path / "out"
+    params = _params(tmp_path, {"notebooks": str(nb_dir), "jobs": [
+        {"notebook": "fake", "name": "first", "parameters": {"value": 1}},
+        {"notebook": "fake", "name": "second", "parameters": {"value": 2}}]})
+    real, seen = batch.execute_job, {}
+
+    def execute_job(job, *args, **kwargs):
+        if job.name == "second":  # what a kill at this moment would leave on disk
+            seen["record"] = json.loads((out / "batch.json").read_text())
+            seen["archived"] = sorted(p.name for p in out.glob("batch.*.json"))
+        return real(job, *args, **kwargs)
+
+    monkeypatch.setattr(batch, "execute_job", execute_job)
+    run_batch(params, out, workers=0, progress=False)
+    assert seen["record"]["interrupted"] is True
+    assert {j["name"]: j["status"] for j in seen["record"]["jobs"]} == {"first": "done"}
+    assert seen["archived"] == []  # nothing earlier to keep
+    final = json.loads((out / "batch.json").read_text())
+    assert final["interrupted"] is False
+    assert {j["name"]: j["status"] for j in final["jobs"]} == {"first": "done", "second": "done"}
+    # A second invocation keeps the first one's final record once, however often it rewrites its own.
+    run_batch(params, out, workers=0, progress=False)
+    from advslam.batch import batch_records
+
+    records = [{j["name"]: j["status"] for j in json.loads(p.read_text())["jobs"]} for p in batch_records(out)]
+    assert records == [{"first": "done", "second": "done"}, {"first": "skipped", "second": "skipped"}]
+
+
 def test_changed_code_reexecutes_finished_jobs(tmp_path: Path, nb_dir: Path, monkeypatch) -> None:
     """A notebook executed by other code is not 'finished' for this code: its numbers may differ."""
     import advslam.batch
