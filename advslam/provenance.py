@@ -46,6 +46,35 @@ def package_versions() -> dict[str, str]:
     return out
 
 
+#: CPU features whose presence changes which kernels OpenBLAS, oneDNN (torch), Eigen (GTSAM) and Open3D dispatch
+#: to, and with them the rounding: the same code and packages give bit-identical runs only on one such set.
+NUMERIC_CPU_FLAGS = ("sse4_2", "fma", "avx", "avx2", "avx512f", "avx512bw", "avx512vl", "avx512_vnni", "avx512_bf16",
+                     "avx512_fp16", "amx_tile", "amx_bf16", "amx_int8", "asimd", "sve", "sve2")
+
+
+def cpu_numeric_flags() -> list[str]:
+    """Those of :data:`NUMERIC_CPU_FLAGS` this CPU has (Linux ``/proc/cpuinfo``; empty elsewhere)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return []
+    flags: set[str] = set()
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip() in ("flags", "Features"):
+            flags.update(value.split())
+    return [f for f in NUMERIC_CPU_FLAGS if f in flags]
+
+
+@lru_cache(maxsize=1)
+def numerics_fingerprint() -> str:
+    """Who rounds how: the architecture, :func:`cpu_numeric_flags` and :func:`package_versions`, hashed (16 hex).
+    Deterministic runs are bit-identical between two machines of the same fingerprint; across fingerprints they
+    agree only to the tracker's amplification of rounding (the regression goldens are kept per fingerprint)."""
+    return sha256_json({"machine": platform.machine(), "cpu": cpu_numeric_flags(),
+                        "packages": package_versions()})[:16]
+
+
 def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as fh:
@@ -72,7 +101,8 @@ def sequence_checksum(root: str | Path) -> str:
 
 
 def provenance(params: dict | None = None, data: dict[str, str] | None = None) -> dict:
-    """The provenance block: git sha, advslam version, parameters, data checksums, versions, machine."""
+    """The provenance block: git sha, advslam version, parameters, data checksums, versions, machine and its
+    :func:`numerics_fingerprint`."""
     return {
         "advslam": advslam.__version__,
         "git_sha": git_sha(),
@@ -81,6 +111,7 @@ def provenance(params: dict | None = None, data: dict[str, str] | None = None) -
         "packages": package_versions(),
         "python": sys.version.split()[0],
         "machine": f"{platform.system()} {platform.machine()} ({os.cpu_count()} cpus)",
+        "numerics": numerics_fingerprint(),  # runs are bit-identical only within one
     }
 
 

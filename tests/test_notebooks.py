@@ -17,6 +17,9 @@ import pytest
 from advslam.batch import load_config, run_batch
 from advslam.report import write_report
 
+sys.path.insert(0, str(Path(__file__).parent))
+from goldens import close_across_machines, entry_for, record, this_machine  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "params" / "smoke.yaml"
 SANITIZE = ROOT / "tests" / "nbval_sanitize.cfg"
@@ -195,8 +198,9 @@ def test_report_states_findings_for_the_smoke_grid(executed) -> None:
 # ---- regression guard: the committed quickstart numbers -------------------------------------------------------
 
 #: The smoke batch's 00_quickstart scraps (24 synthetic frames, ORB, FGSM from the TFLite MobileNetV2 and one
-#: noise seed), as committed. Regenerate with ``python tests/test_notebooks.py --write`` (one notebook, ~1 min) and
-#: commit the file with the reason whenever a change of results is intended.
+#: noise seed), as committed, one entry per numerics fingerprint (:mod:`goldens`). Regenerate with
+#: ``python tests/test_notebooks.py --write`` (one notebook, ~1 min; it records this machine's entry) and commit
+#: the file with the reason; after an intended change of results, drop the other machines' entries.
 QUICKSTART = ROOT / "tests" / "data" / "quickstart_smoke_scraps.json"
 #: Provenance and prose: they name the code, not the numbers.
 NOT_NUMBERS = ("provenance", "conclusion", "code_version", "git_sha")
@@ -232,8 +236,19 @@ def _close(got, want) -> bool:
 def test_quickstart_scraps_equal_the_committed_ones(executed) -> None:
     expected = json.loads(QUICKSTART.read_text())
     got = _comparable(executed["jobs"]["00_quickstart"]["scraps"])
-    assert _close(got, expected["scraps"]), (f"00_quickstart's numbers moved by more than {ABS_TOL}; if intended, "
+    mine = entry_for(expected)
+    if mine is not None:
+        assert _close(got, mine["scraps"]), (f"00_quickstart's numbers moved by more than {ABS_TOL}; if intended, "
                                              f"regenerate {QUICKSTART}")
+        return
+    for entry in expected["recorded"]:
+        assert close_across_machines(got, entry["scraps"]), (
+            f"00_quickstart's numbers differ from those recorded on numerics {entry['numerics']} by more than "
+            f"rounding across machines can; if intended, regenerate {QUICKSTART}")
+    import warnings
+
+    warnings.warn(f"no exact quickstart golden for this machine (numerics {this_machine()['numerics']}): compared "
+                  "within cross-machine rounding; record one with `python tests/test_notebooks.py --write`")
 
 
 def _write_quickstart(out: Path) -> None:
@@ -242,8 +257,10 @@ def _write_quickstart(out: Path) -> None:
     assert all(r.status != "failed" for r in results), results
     scraps = json.loads((out / "results.json").read_text())["jobs"]["00_quickstart"]["scraps"]
     # Which commit made it: `git log tests/data/quickstart_smoke_scraps.json`.
-    QUICKSTART.write_text(json.dumps({"by": "python tests/test_notebooks.py --write", "params": "params/smoke.yaml",
-                                      "scraps": _comparable(scraps)}, indent=1, sort_keys=True) + "\n")
+    golden = json.loads(QUICKSTART.read_text()) if QUICKSTART.is_file() else {}
+    golden = record({**golden, "by": "python tests/test_notebooks.py --write", "params": "params/smoke.yaml"},
+                    {"scraps": _comparable(scraps)})
+    QUICKSTART.write_text(json.dumps(golden, indent=1, sort_keys=True) + "\n")
     print(f"wrote {QUICKSTART}")
 
 

@@ -1,10 +1,11 @@
 """Regression guard: the SLAM numbers on the shared fr1_xyz head do not move under refactoring.
 
-``tests/data/slam_orb_xyz_head150.json`` holds ``advslam slam``'s metrics and trajectory hash from before a
-refactor (the commit is named in the file). The deterministic default mode is bit-reproducible on one machine
-(Open3D on one thread, BA landing at fixed frames), so the comparison is exact: any difference is a change of
-SLAM behaviour. Another CPU or library build may round differently; regenerate there with
-``python tests/test_regression.py --write`` and commit the file with the reason.
+``tests/data/slam_orb_xyz_head150.json`` holds ``advslam slam``'s metrics and trajectory hash, one entry per
+numerics fingerprint (:mod:`goldens`). The deterministic default mode is bit-reproducible on one machine
+(Open3D on one thread, BA landing at fixed frames), so on a machine with an entry the comparison is exact: any
+difference is a change of SLAM behaviour. On another CPU or library build it is within cross-machine rounding;
+``python tests/test_regression.py --write`` records this machine's entry (commit it with the reason). After a
+deliberate change of SLAM behaviour, drop the other entries: they describe the old behaviour.
 """
 
 from __future__ import annotations
@@ -12,9 +13,13 @@ from __future__ import annotations
 import hashlib
 import json
 import sys
+import warnings
 from pathlib import Path
 
 import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from goldens import close_across_machines, entry_for, record, this_machine  # noqa: E402
 
 GOLDEN = Path(__file__).parent / "data" / "slam_orb_xyz_head150.json"
 
@@ -34,8 +39,18 @@ def _run(shared, out: Path) -> tuple[dict, str]:
 def test_slam_on_the_head_is_bit_identical_to_the_recorded_run(shared, tmp_path):
     golden = json.loads(GOLDEN.read_text())
     metrics, traj_sha = _run(shared, tmp_path / "run")
-    assert {k: metrics.get(k) for k in golden["metrics"]} == golden["metrics"]
-    assert traj_sha == golden["trajectory_sha256"]
+    mine = entry_for(golden)
+    if mine is not None:
+        assert {k: metrics.get(k) for k in golden["keys"]} == mine["metrics"]
+        assert traj_sha == mine["trajectory_sha256"]
+        return
+    for entry in golden["recorded"]:
+        got = {k: metrics.get(k) for k in golden["keys"]}
+        assert close_across_machines(got, entry["metrics"]), (
+            f"SLAM numbers differ from those recorded on numerics {entry['numerics']} by more than rounding "
+            f"across machines can: {got} vs {entry['metrics']}")
+    warnings.warn(f"no exact golden for this machine (numerics {this_machine()['numerics']}): compared within "
+                  "cross-machine rounding; record one with `python tests/test_regression.py --write`")
 
 
 if __name__ == "__main__" and "--write" in sys.argv:
@@ -46,7 +61,6 @@ if __name__ == "__main__" and "--write" in sys.argv:
     with tempfile.TemporaryDirectory() as tmp:
         metrics, traj_sha = _run(lambda rel: shared_dir() / rel, Path(tmp) / "run")
     golden = json.loads(GOLDEN.read_text())
-    golden["metrics"] = {k: metrics[k] for k in golden["metrics"]}
-    golden["trajectory_sha256"] = traj_sha
+    golden = record(golden, {"metrics": {k: metrics[k] for k in golden["keys"]}, "trajectory_sha256": traj_sha})
     GOLDEN.write_text(json.dumps(golden, indent=1, sort_keys=True) + "\n")
     print(f"wrote {GOLDEN}")
