@@ -44,7 +44,7 @@ def warp_depth(depth: np.ndarray, K: np.ndarray, T_cd: np.ndarray) -> np.ndarray
 
 
 def main(argv: list[str] | None = None) -> int:
-    from advslam.data.tum import TumSequence, interpolate_poses, read_groundtruth
+    from advslam.data.tum import TumSequence, _read_list, interpolate_poses, read_groundtruth
     from advslam.paths import shared_dir
     from advslam.slam.pipeline import SlamConfig
     from advslam.slam.run import run_slam
@@ -70,11 +70,8 @@ def main(argv: list[str] | None = None) -> int:
     if not seq.groundtruth_path.is_file():
         ap.error(f"{seq_dir}: no groundtruth.txt; the oracle needs the true motion")
     frames = list(seq)
-    depth_ts = {}
-    for line in (seq.root / "depth.txt").read_text().splitlines():
-        if line.strip() and not line.startswith("#"):
-            ts, name = line.split()[:2]
-            depth_ts[(seq.root / name).resolve()] = float(ts)
+    # The depth images' own stamps, through the reader that checked depth.txt for the sequence.
+    depth_ts = {(seq.root / name).resolve(): ts for _, ts, (name,) in _read_list(seq.root / "depth.txt", None)}
     gt_ts, gt = read_groundtruth(seq.groundtruth_path)
     t_rgb = np.array([f.timestamp for f in frames])
     t_depth = np.array([depth_ts[f.depth_path.resolve()] for f in frames])
