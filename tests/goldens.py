@@ -11,6 +11,8 @@ and says how to record this machine's own entry.
 from __future__ import annotations
 
 import math
+import warnings
+from collections.abc import Callable
 
 #: Across machines, metre-valued numbers (keys ending in ``_m``) agree to this: the tracker turns rounding
 #: differences of 1e-7 m into up to ~1e-3 m over a sequence (an attacked quickstart run moved 0.46 mm).
@@ -62,3 +64,19 @@ def close_across_machines(got, want, key: str = "") -> bool:
             and key.startswith("n_") and not key.startswith("n_frames")):
         return abs(got - want) <= max(1, CROSS_MACHINE_REL * abs(want))
     return got == want
+
+
+def assert_matches(golden: dict, field: str, got, exact: Callable[[dict], bool], what: str, write: str) -> None:
+    """``got`` against ``golden``: ``exact(entry)`` on this machine's entry; without one, every recorded entry's
+    ``field`` within cross-machine rounding, then a warning naming ``write``, the command that records one."""
+    mine = entry_for(golden)
+    if mine is not None:
+        assert exact(mine), (f"{what} moved on this machine (numerics {mine['numerics']}): {got} vs {mine[field]}; "
+                             f"if intended, run {write}")
+        return
+    for entry in golden["recorded"]:
+        assert close_across_machines(got, entry[field]), (
+            f"{what} differ from those recorded on numerics {entry['numerics']} by more than rounding across "
+            f"machines can: {got} vs {entry[field]}; if intended, run {write}")
+    warnings.warn(f"no exact golden of {what} for this machine (numerics {this_machine()['numerics']}): compared "
+                  f"within cross-machine rounding; record one with {write}")

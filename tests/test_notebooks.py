@@ -18,7 +18,7 @@ from advslam.batch import load_config, run_batch
 from advslam.report import write_report
 
 sys.path.insert(0, str(Path(__file__).parent))
-from goldens import close_across_machines, entry_for, record, this_machine  # noqa: E402
+from goldens import assert_matches, record  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "params" / "smoke.yaml"
@@ -236,19 +236,9 @@ def _close(got, want) -> bool:
 def test_quickstart_scraps_equal_the_committed_ones(executed) -> None:
     expected = json.loads(QUICKSTART.read_text())
     got = _comparable(executed["jobs"]["00_quickstart"]["scraps"])
-    mine = entry_for(expected)
-    if mine is not None:
-        assert _close(got, mine["scraps"]), (f"00_quickstart's numbers moved by more than {ABS_TOL}; if intended, "
-                                             f"regenerate {QUICKSTART}")
-        return
-    for entry in expected["recorded"]:
-        assert close_across_machines(got, entry["scraps"]), (
-            f"00_quickstart's numbers differ from those recorded on numerics {entry['numerics']} by more than "
-            f"rounding across machines can; if intended, regenerate {QUICKSTART}")
-    import warnings
-
-    warnings.warn(f"no exact quickstart golden for this machine (numerics {this_machine()['numerics']}): compared "
-                  "within cross-machine rounding; record one with `python tests/test_notebooks.py --write`")
+    assert_matches(expected, "scraps", got, lambda mine: _close(got, mine["scraps"]),
+                   f"00_quickstart's numbers (to {ABS_TOL} on this machine)",
+                   "`python tests/test_notebooks.py --write`")
 
 
 def _write_quickstart(out: Path) -> None:

@@ -13,13 +13,12 @@ from __future__ import annotations
 import hashlib
 import json
 import sys
-import warnings
 from pathlib import Path
 
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from goldens import close_across_machines, entry_for, record, this_machine  # noqa: E402
+from goldens import assert_matches, record  # noqa: E402
 
 GOLDEN = Path(__file__).parent / "data" / "slam_orb_xyz_head150.json"
 
@@ -39,18 +38,10 @@ def _run(shared, out: Path) -> tuple[dict, str]:
 def test_slam_on_the_head_is_bit_identical_to_the_recorded_run(shared, tmp_path):
     golden = json.loads(GOLDEN.read_text())
     metrics, traj_sha = _run(shared, tmp_path / "run")
-    mine = entry_for(golden)
-    if mine is not None:
-        assert {k: metrics.get(k) for k in golden["keys"]} == mine["metrics"]
-        assert traj_sha == mine["trajectory_sha256"]
-        return
-    for entry in golden["recorded"]:
-        got = {k: metrics.get(k) for k in golden["keys"]}
-        assert close_across_machines(got, entry["metrics"]), (
-            f"SLAM numbers differ from those recorded on numerics {entry['numerics']} by more than rounding "
-            f"across machines can: {got} vs {entry['metrics']}")
-    warnings.warn(f"no exact golden for this machine (numerics {this_machine()['numerics']}): compared within "
-                  "cross-machine rounding; record one with `python tests/test_regression.py --write`")
+    got = {k: metrics.get(k) for k in golden["keys"]}
+    assert_matches(golden, "metrics", got,
+                   lambda mine: got == mine["metrics"] and traj_sha == mine["trajectory_sha256"],
+                   "the SLAM numbers on the xyz head", "`python tests/test_regression.py --write`")
 
 
 if __name__ == "__main__" and "--write" in sys.argv:
