@@ -11,13 +11,13 @@ reference keyframe refines the feature pose. The state machine (:mod:`advslam.sl
 / LOST and which estimate to keep: too few inliers, a pose far from the motion model's prediction or a high
 reprojection error are LOST. A tracked frame that sees too little of its reference keyframe or moved far
 from it becomes a keyframe; each insertion fuses the local map's unmatched landmarks into it (instead of
-duplicating them), culls landmarks tracking rarely finds and covisible keyframes whose landmarks three
-other keyframes see (ORB-SLAM2's culling, ``cull_keyframes``), calls the loop-closure
-hook (:mod:`advslam.slam.loophook`) and starts a windowed bundle adjustment (:mod:`advslam.slam.ba`). While
-LOST, every frame is matched against the whole keyframe database until one gives enough inliers
-(relocalisation). Profile ``vo`` tracks frame-to-keyframe with PnP-RANSAC and never relocalises.
-Non-keyframes store their pose relative to their reference keyframe, so the final trajectory follows the
-keyframes' refinement. The first frame defines the world (identity).
+duplicating them) and its new landmarks into its covisible keyframes (ORB-SLAM2's SearchInNeighbors), culls
+landmarks tracking rarely finds and covisible keyframes whose landmarks three other keyframes see (ORB-SLAM2's
+culling, ``cull_keyframes``), calls the loop-closure hook (:mod:`advslam.slam.loophook`) and starts a
+windowed bundle adjustment (:mod:`advslam.slam.ba`). While LOST, every frame is matched against the whole
+keyframe database until one gives enough inliers (relocalisation). Profile ``vo`` tracks frame-to-keyframe
+with PnP-RANSAC and never relocalises. Non-keyframes store their pose relative to their reference keyframe,
+so the final trajectory follows the keyframes' refinement. The first frame defines the world (identity).
 """
 
 from __future__ import annotations
@@ -91,6 +91,10 @@ class SlamConfig:
     min_motion_inliers: int = 10  #: fewer optimised inliers: the motion model failed
     pose_rounds: int = 2  #: optimise / reclassify rounds of the motion-only optimisation
     cull_landmarks: bool = True  #: ORB-SLAM2's map-point culling at each keyframe insertion
+    #: ORB-SLAM2's SearchInNeighbors at each insertion: the new keyframe's landmarks are fused into this many
+    #: most covisible keyframes and 5 neighbours of each (ORB-SLAM2's RGB-D values); 0: off
+    fuse_neighbours: int = 10
+    fuse_max_hamming: int = 50  #: binary descriptors' distance for that fusion (ORB-SLAM2's TH_LOW)
     #: ORB-SLAM2's keyframe culling at each insertion: a covisible keyframe whose close landmarks are nearly
     #: all (``cull_kf_ratio``) seen by 3 other keyframes goes; keyframe 0 and a loop's keyframes stay
     cull_keyframes: bool = True
@@ -181,6 +185,9 @@ class SlamConfig:
             self.ba_lag_frames = 4 if self.features == "orb" else 1
         if self.ba_lag_frames < 1:
             raise SlamError(f"ba_lag_frames must be >= 1 (got {self.ba_lag_frames})")
+        for name in ("fuse_neighbours", "fuse_max_hamming"):
+            if getattr(self, name) < 0:
+                raise SlamError(f"{name} must be >= 0 (got {getattr(self, name)})")
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -636,6 +643,8 @@ class Slam:
             for kp, p in zip(new, pts):
                 self.map.add_landmark(p, feats.descriptors[kp], kf, int(kp),
                                       float("nan") if feats.sigma is None else float(feats.sigma[kp] * z[kp]))
+        if c.fuse_neighbours and c.use_local_map and len(self.map) > 1:
+            self._fuse_neighbours(kf)
         rec.keyframe = True
         if c.cull_landmarks and c.use_local_map:  # no BA in flight here: the worker's problem names landmarks
             self.map.cull_landmarks(kf.id)
@@ -704,25 +713,58 @@ class Slam:
 
     def _fuse(self, kf: Keyframe) -> int:
         """Map-point fusion before a new keyframe creates landmarks (ORB-SLAM2's Fuse, into the new keyframe):
-        the local map's landmarks that tracking did not match are searched around their projection (3 px,
-        ORB-SLAM2's radius) among the keyframe's free keypoints, and those whose stereo reprojection error
-        passes the chi-square gate become observations instead of duplicate landmarks. Returns how many."""
+        the local map's landmarks that tracking did not match become observations of the keyframe's free
+        keypoints instead of duplicate landmarks (:meth:`_fuse_into`). Returns how many."""
+        ids, P, D, S = self._local_map(self.ref, self._tracked)
+        return self._fuse_into(kf, ids, P, D, S, self._max_distance(kf.features))
+
+    def _fuse_neighbours(self, kf: Keyframe) -> int:
+        """The forward half of ORB-SLAM2's ``LocalMapping::SearchInNeighbors``, once the new keyframe's landmarks
+        exist: they are fused into its ``fuse_neighbours`` most covisible keyframes and the 5 best neighbours
+        of each (ORB-SLAM2's 10 and 5 for RGB-D), so a point an older keyframe saw but had no landmark for
+        (its keypoint past ``kf_max_new_landmarks``, or its landmark culled) links the two. With binary
+        descriptors the match must be within ORB-SLAM2's fusion distance (``fuse_max_hamming``, its TH_LOW).
+        Not carried over, both measured (issue 10's notes): the backward half (the neighbours' landmarks
+        into the new keyframe) changes nothing after :meth:`_fuse`, which already searched the wider local
+        map; and merging two landmarks that meet at one keypoint (ORB-SLAM2's ``Replace``) made every run
+        worse: the merged pairs lay a median 2 cm and one in five over 5 cm apart. A fused landmark takes the
+        descriptor of the keyframe it was fused into, as every observation does (:meth:`Map.observe`):
+        keeping the new keyframe's, or ORB-SLAM2's most distinctive one of all its views, measured worse on
+        both heads and the revisit probe. Returns how many."""
+        c = self.config
+        first = self.map._ranked_neighbours(kf)[: c.fuse_neighbours]
+        targets = list(first)
+        for kid in first:
+            targets += [k for k in self.map._ranked_neighbours(self.map.keyframe(kid))[:5]
+                        if k != kf.id and k not in targets]
+        max_distance = self._max_distance(kf.features)
+        if kf.features.binary:
+            max_distance = min(max_distance, float(c.fuse_max_hamming))
+        fused = 0
+        for kid in targets:
+            ids, P, D, S = self.map.local_landmarks([kf])
+            fused += self._fuse_into(self.map.keyframe(kid), ids, P, D, S, max_distance)
+        return fused
+
+    def _fuse_into(self, kf: Keyframe, ids, P, D, S, max_distance: float) -> int:
+        """ORB-SLAM2's ``ORBmatcher::Fuse`` of the landmarks ``(ids, P, D, S)`` into ``kf``'s free keypoints:
+        each landmark ``kf`` does not observe yet is searched around its projection (3 px, ORB-SLAM2's
+        radius) among the free keypoints with depth, and a match whose stereo reprojection error passes the
+        chi-square gate becomes an observation instead of a duplicate landmark. Returns how many."""
         from advslam.slam.ba import BF
         from advslam.slam.geometry import project
         from advslam.slam.tracking import CHI2_STEREO
 
-        ids, P, D, S = self._local_map(self.ref, self._tracked)
         seen = set(kf.landmark_ids[kf.landmark_ids >= 0].tolist())
         keep = np.array([int(i) not in seen and int(i) in self.map.landmarks for i in ids], bool)
         free = np.flatnonzero((kf.landmark_ids < 0) & (kf.z > 0))
         if not keep.any() or not len(free):
             return 0
         ids, P, D, S = ids[keep], P[keep], D[keep], S[keep]
-        c = self.config
         sig = kf.features.sigma
         index = KeypointIndex(kf.uv[free], None if sig is None else sig[free], kf.features.pyramid)
         i_kp, i_lm, _ = search_by_projection(self.camera, kf.T_wc, P, D, index, kf.features.descriptors[free],
-                                             3.0, c.ratio, self._max_distance(kf.features), S)
+                                             3.0, self.config.ratio, max_distance, S)
         if not len(i_kp):
             return 0
         kp = free[i_kp]
