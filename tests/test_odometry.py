@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -40,6 +42,62 @@ def test_the_result_does_not_depend_on_what_the_heap_held(pair):
         results.append(odo.refine(odo.prepare(rgb_s, z_s), odo.prepare(rgb_t, z_t), np.eye(4)).T_target_source)
     for T in results[1:]:
         np.testing.assert_array_equal(T, results[0])
+
+
+def _open3d_own_refinement(odo, source, target, init):
+    """The same refinement through Open3D's own multi-scale call, one level at a time (the loop odometry.py
+    replaced with its own over Open3D's one-step kernel, to prepare each image once)."""
+    import open3d as o3d
+    import open3d.core as o3c
+
+    from advslam.slam.geometry import DEPTH_MAX
+
+    OD, RGBD = o3d.t.pipelines.odometry, o3d.t.geometry.RGBDImage
+    T = o3c.Tensor(init)
+    before = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(1)  # as odo.threads=1: Open3D's parallel sums are not reproducible
+    try:
+        for lvl in reversed(range(len(odo.levels))):
+            s, t = source[lvl], target[lvl]
+            r = OD.rgbd_odometry_multi_scale(RGBD(s.color, s.depth), RGBD(t.color, t.depth),
+                                             odo.levels[lvl]["K_t"], T, 1.0, DEPTH_MAX,
+                                             [odo.levels[lvl]["criteria"]], OD.Method.Hybrid, odo._params)
+            T = r.transformation
+    finally:
+        o3d.utility.set_max_threads(before)
+    return T.numpy(), r.fitness, r.inlier_rmse
+
+
+@pytest.mark.parametrize("tolerance", [None, 0.2])
+def test_the_refinement_gives_open3d_own_bits(pair, tolerance):
+    """Bit for bit what Open3D's multi-scale call gives, with its default convergence test (every iteration
+    runs) and with a loose one (the early exit taken), from a start 1 cm and 1 deg off; and again against the
+    same target, whose gradients are then the cached ones."""
+    import open3d as o3d
+
+    frames, camera = pair
+    (rgb_t, z_t, T_t), (rgb_s, z_s, T_s) = frames
+    odo = RgbdOdometry(camera, threads=1)
+    if tolerance is not None:
+        for level in odo.levels:
+            n = level["criteria"].max_iteration
+            level["criteria"] = o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n, tolerance, tolerance)
+    init = np.linalg.inv(T_t) @ T_s
+    init[:3, 3] += 0.01
+    c, s_ = np.cos(np.radians(1.0)), np.sin(np.radians(1.0))
+    init[:3, :3] = init[:3, :3] @ np.array([[c, -s_, 0], [s_, c, 0], [0, 0, 1]])
+    source, target = odo.prepare(rgb_s, z_s), odo.prepare(rgb_t, z_t)
+    want_T, want_fitness, want_rmse = _open3d_own_refinement(odo, source, target, init)
+    kernel, steps = odo.OD.compute_odometry_result_hybrid, []
+    odo.OD = SimpleNamespace(compute_odometry_result_hybrid=lambda *a: steps.append(1) or kernel(*a))
+    for _ in range(2):
+        steps.clear()
+        r = odo.refine(source, target, init)
+        np.testing.assert_array_equal(r.T_target_source, want_T)
+        assert (r.fitness, r.inlier_rmse) == (want_fitness, want_rmse)
+        # the default test runs every iteration; the loose one exits early
+        assert len(steps) == odo.work if tolerance is None else 0 < len(steps) < odo.work
+    assert r.ok
 
 
 def test_the_pyramid_halves_each_level_and_recovers_a_known_motion(pair):
