@@ -25,6 +25,9 @@ def _run(xyz_head, monkeypatch, **overrides):
     def checked_fuse_into(self, target, ids, P, D, S, max_distance):
         if inside:  # ORB-SLAM2's stricter fusion distance for binary descriptors
             assert max_distance <= self.config.fuse_max_hamming
+        # the rows given are the landmarks' current descriptors (a fusion changes those it fuses)
+        assert all((D[k] == self.map.landmarks[int(lid)].descriptor).all() for k, lid in enumerate(ids.tolist())
+                   if lid in self.map.landmarks)
         before = target.landmark_ids.copy()
         n = fuse_into(self, target, ids, P, D, S, max_distance)
         changed = np.flatnonzero(target.landmark_ids != before)

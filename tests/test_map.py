@@ -135,3 +135,32 @@ def test_the_kept_covisibility_graph_follows_every_edit():
         edges.append(sum(map(len, graph.values())))
     # Every kind of edit happened, on a graph with edges most of the time.
     assert all(done[op] for op in range(6)) and np.median(edges) > 10, (done, np.median(edges))
+
+
+def test_local_landmarks_rows_follow_every_landmark_edit():
+    """The local map's rows are gathered from the map's landmark store: they equal each landmark's position,
+    descriptor and scale after it is created, moved (BA, a loop), re-described (an observation) or removed,
+    past the store's first growth too; and a landmark's attributes are copies, not views into the store."""
+    n = 1500  # past the store's first capacity (1024)
+    smap, kfs = _map(n_keyframes=2, n=n)
+    rng = np.random.default_rng(0)
+    for kp in range(n):
+        smap.add_landmark(rng.normal(size=3), rng.integers(0, 256, 32).astype(np.uint8), kfs[0], kp,
+                          scale=float(kp))
+    smap.landmarks[7].position = np.array([1.0, 2.0, 3.0])
+    smap.move_keyframes({0: np.diag([1.0, 1.0, 1.0, 1.0]) + np.eye(4, k=3) * 0.5})  # a motion of the creator
+    kfs[1].features.descriptors[5] = 9
+    smap.observe(5, kfs[1], 5)
+    smap.remove_observation(3, 0)
+    held = smap.landmarks[9].position
+    held += 100.0
+    ids, P, D, S = smap.local_landmarks([kfs[1], kfs[0]])
+    assert ids[0] == 5 and set(ids.tolist()) == set(range(n)) - {3} and len(ids) == n - 1
+    for k, lid in enumerate(ids.tolist()):
+        lm = smap.landmarks[lid]
+        np.testing.assert_array_equal(P[k], lm.position)
+        np.testing.assert_array_equal(D[k], lm.descriptor)
+        assert S[k] == lm.scale == float(lid)
+    np.testing.assert_array_equal(P[ids == 7][0], [1.5, 2.0, 3.0])
+    assert (D[ids == 5] == 9).all() and P.dtype == np.float64 and D.dtype == np.uint8
+    assert 3 not in smap.landmarks and abs(smap.landmarks[9].position).max() < 50

@@ -43,18 +43,62 @@ class Keyframe:
         return np.flatnonzero(self.landmark_ids >= 0)
 
 
-@dataclass
+class LandmarkStore:
+    """Every landmark's position, descriptor and scale, in arrays indexed by landmark id (ids are never reused),
+    so a local map's rows are array gathers: built landmark by landmark from Python objects they cost ~2 ms a
+    keyframe, thousands of landmarks a frame, and every BA landing made them all stale."""
+
+    def __init__(self) -> None:
+        self.P = np.zeros((0, 3))
+        self.D: np.ndarray | None = None  # (capacity, descriptor size), the front end's dtype; set by the first
+        self.S = np.zeros(0)
+
+    def put(self, lid: int, position, descriptor, scale: float) -> None:
+        if self.D is None:
+            self.D = np.zeros((0, len(descriptor)), np.asarray(descriptor).dtype)
+        if lid >= len(self.P):
+            n = max(1024, 2 * (lid + 1))
+            self.P = np.concatenate([self.P, np.zeros((n - len(self.P), 3))])
+            self.D = np.concatenate([self.D, np.zeros((n - len(self.D), self.D.shape[1]), self.D.dtype)])
+            self.S = np.concatenate([self.S, np.zeros(n - len(self.S))])
+        self.P[lid], self.D[lid], self.S[lid] = position, descriptor, scale
+
+
+@dataclass(eq=False)
 class Landmark:
+    """A map point. Its position, descriptor and scale live in the map's :class:`LandmarkStore` (read and set
+    them here as attributes; reading gives a copy)."""
+
     id: int
-    position: np.ndarray  #: world (3,)
-    descriptor: np.ndarray  #: of the latest observation (follows slow appearance change)
     observations: dict[int, int] = field(default_factory=dict)  #: keyframe id -> keypoint index
     visible: int = 0  #: tracked frames into whose image it projected (local-map tracking)
     found: int = 0  #: of those, frames where it was an inlier of the pose
     created_kf: int = 0  #: the keyframe that created it
-    #: the creating keypoint's sigma x its depth: the pyramid scale it would have at 1 m, so at depth d it is
-    #: predicted at sigma scale / d (ORB-SLAM2's PredictScale). NaN: a single-scale front end
-    scale: float = float("nan")
+    store: LandmarkStore = field(default_factory=LandmarkStore, repr=False)
+
+    @property
+    def position(self) -> np.ndarray:
+        """World (3,)."""
+        return self.store.P[self.id].copy()
+
+    @position.setter
+    def position(self, value) -> None:
+        self.store.P[self.id] = value
+
+    @property
+    def descriptor(self) -> np.ndarray:
+        """Of the latest observation (follows slow appearance change)."""
+        return self.store.D[self.id].copy()
+
+    @descriptor.setter
+    def descriptor(self, value) -> None:
+        self.store.D[self.id] = value
+
+    @property
+    def scale(self) -> float:
+        """The creating keypoint's sigma x its depth: the pyramid scale it would have at 1 m, so at depth d it
+        is predicted at sigma scale / d (ORB-SLAM2's PredictScale). NaN: a single-scale front end."""
+        return float(self.store.S[self.id])
 
 
 class Map:
@@ -68,7 +112,7 @@ class Map:
         self._edits = 0  # bumped by every change of an observation: the caches' key
         self._graph: dict[int, dict[int, int]] = {}  # keyframe id -> {covisible keyframe id: shared landmarks}
         self._ranked_cache: dict[int, list[int]] = {}  # keyframe id -> its neighbours, ranked (dropped on change)
-        self._rows_cache: tuple[tuple[int, int], dict[int, tuple]] = ((-1, -1), {})
+        self._store = LandmarkStore()
 
     def __len__(self) -> int:
         return len(self._keyframes)
@@ -148,7 +192,8 @@ class Map:
                      scale: float = float("nan")) -> int:
         lid = self._next_landmark
         self._next_landmark += 1
-        self.landmarks[lid] = Landmark(lid, position, descriptor, {kf.id: kp}, created_kf=kf.id, scale=scale)
+        self._store.put(lid, position, descriptor, scale)
+        self.landmarks[lid] = Landmark(lid, {kf.id: kp}, created_kf=kf.id, store=self._store)
         kf.landmark_ids[kp] = lid
         self._edits += 1
         return lid
@@ -303,29 +348,15 @@ class Map:
     def local_landmarks(self, kfs: list[Keyframe]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Ids, world positions, descriptors and scales of the landmarks the keyframes observe (deduplicated,
         in first-seen order as the keyframes list them)."""
-        # Each keyframe's rows are kept until the map changes: the local keyframes change with every frame's
-        # matches, while the map changes only at keyframes, BA and loops (thousands of landmarks a frame).
-        key = (self._edits, self.version)
-        if self._rows_cache[0] != key:
-            self._rows_cache = (key, {})
-        cache = self._rows_cache[1]
-        parts = []
-        for kf in kfs:
-            rows = cache.get(kf.id)
-            if rows is None:
-                ids = kf.landmark_ids[kf.landmark_ids >= 0].astype(np.int64)
-                lms = [self.landmarks[i] for i in ids.tolist()]
-                rows = cache[kf.id] = (ids, np.array([lm.position for lm in lms]),
-                                       np.array([lm.descriptor for lm in lms]), np.array([lm.scale for lm in lms]))
-            if len(rows[0]):
-                parts.append(rows)
-        if not parts:
+        parts = [kf.landmark_ids[kf.landmark_ids >= 0].astype(np.int64) for kf in kfs]
+        all_ids = np.concatenate(parts) if parts else np.zeros(0, np.int64)
+        if not len(all_ids):
             return np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, kfs[0].features.descriptors.shape[1]),
                                                                     kfs[0].features.descriptors.dtype), np.zeros(0)
-        all_ids = np.concatenate([p[0] for p in parts])
         _, first = np.unique(all_ids, return_index=True)
-        sel = np.sort(first)
-        return tuple(np.concatenate([p[k] for p in parts])[sel] for k in range(4))
+        ids = all_ids[np.sort(first)]
+        st = self._store
+        return ids, st.P[ids], st.D[ids], st.S[ids]
 
 
 def _ranked(counts: dict[int, int]) -> list[int]:
