@@ -58,9 +58,8 @@ class LandmarkStore:
             self.D = np.zeros((0, len(descriptor)), np.asarray(descriptor).dtype)
         if lid >= len(self.P):
             n = max(1024, 2 * (lid + 1))
-            self.P = np.concatenate([self.P, np.zeros((n - len(self.P), 3))])
-            self.D = np.concatenate([self.D, np.zeros((n - len(self.D), self.D.shape[1]), self.D.dtype)])
-            self.S = np.concatenate([self.S, np.zeros(n - len(self.S))])
+            self.P, self.D, self.S = (np.concatenate([a, np.zeros((n - len(a), *a.shape[1:]), a.dtype)])
+                                      for a in (self.P, self.D, self.S))
         self.P[lid], self.D[lid], self.S[lid] = position, descriptor, scale
 
 

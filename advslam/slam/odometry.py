@@ -131,15 +131,15 @@ class RgbdOdometry:
             utility.set_max_threads(self.threads)
         T = self._o3c.Tensor(np.asarray(init_T_target_source, np.float64))
         p = self._params
+        loss = (p.depth_outlier_trunc, p.depth_huber_delta, p.intensity_huber_delta)
         try:
             for lvl in reversed(range(len(self.levels))):  # coarse to fine, as Open3D's own multi-scale loop
                 src, tgt, crit = source[lvl], target[lvl], self.levels[lvl]["criteria"]
+                images = (src.depth_clipped.as_tensor(), tgt.depth_clipped.as_tensor(), src.intensity.as_tensor(),
+                          tgt.intensity.as_tensor(), *tgt.gradients, src.vertex_map, self.levels[lvl]["K_t"])
                 fitness, rmse = 1.0, 0.0  # Open3D's start values: the first step never counts as converged
                 for _ in range(crit.max_iteration):
-                    step = self.OD.compute_odometry_result_hybrid(
-                        src.depth_clipped.as_tensor(), tgt.depth_clipped.as_tensor(), src.intensity.as_tensor(),
-                        tgt.intensity.as_tensor(), *tgt.gradients, src.vertex_map, self.levels[lvl]["K_t"], T,
-                        p.depth_outlier_trunc, p.depth_huber_delta, p.intensity_huber_delta)
+                    step = self.OD.compute_odometry_result_hybrid(*images, T, *loss)
                     T = step.transformation @ T  # Open3D's Matmul, as in its loop
                     if rmse > 0 and fitness > 0 and abs(fitness - step.fitness) / fitness < crit.relative_fitness \
                             and abs(rmse - step.inlier_rmse) / rmse < crit.relative_rmse:
