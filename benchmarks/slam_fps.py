@@ -11,6 +11,9 @@ tracking, and the "features" stage printed is the front end's own time beside it
 It times the live mode (``SlamConfig(deterministic=False)``: Open3D's odometry on every core, runs differ by
 thread timing); ``--deterministic`` times the study's bit-reproducible default. Prints a per-stage profile per
 front end, and as its LAST line one JSON object ``{"orb": fps, "xfeat": fps, "aliked": fps, "disk": fps}``.
+Before and after each front end it times a fixed one-thread workload (:func:`reference_ms`): on a shared
+host the same code ran at half speed within an hour (orb 12 and 25 fps, every stage twice as slow), so an
+fps means little without the machine's speed beside it.
 The slow front ends (aliked, disk: ~0.7 s and ~3 s per frame for the CNN alone on 2 cores) run on fewer frames
 (``--slow-frames``) so the benchmark finishes in minutes; fps is a per-frame rate either way.
 """
@@ -26,6 +29,18 @@ import time
 import numpy as np
 
 STAGES = ("t_features", "t_matching", "t_pnp", "t_odometry", "t_ba")
+
+
+def reference_ms(repeats: int = 15) -> float:
+    """Median milliseconds of a fixed one-thread workload (numpy's sort of 2**20 floats): the machine's speed
+    at the time of the run, to read an fps against (it doubles when a shared host is busy)."""
+    a = np.random.default_rng(0).random(2 ** 20)
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        np.sort(a)
+        times.append(time.perf_counter() - t)
+    return 1000 * float(np.median(times))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -72,6 +87,7 @@ def main(argv: list[str] | None = None) -> int:
             worker("ba")
         if config.use_loop_closure and config.loop_background:
             worker("loop")
+        ref_before = reference_ms()
         slam = Slam(seq.camera, config)
         slam.extractor = warm.extractor  # the warmed-up model
         source = ((f, None) for f in frames) if args.no_prefetch else lookahead(slam, frames)
@@ -80,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         slam.finish()  # the last BA still in flight counts too
         total = sum(r.t_total for r in recs) + time.perf_counter() - t
         out[name] = round(len(recs) / total, 2)
+        ref_after = reference_ms()
         prof = {k[2:]: 1000 * float(np.mean([getattr(r, k) for r in recs])) for k in STAGES}
         # Prefetched, the front end's time runs beside the tracker's and is not part of the frame's.
         tracking = sum(v for k, v in prof.items() if args.no_prefetch or k != "features")
@@ -87,9 +104,10 @@ def main(argv: list[str] | None = None) -> int:
         tracked = sum(r.tracked for r in recs)
         mode = ("deterministic" if args.deterministic else "live") + f", {args.profile}" + \
             (", features in line" if args.no_prefetch else ", features a frame ahead")
-        print(f"{name} ({mode}): {out[name]:.2f} fps over {len(recs)} frames ({tracked} tracked, {len(slam.map)} keyframes); "
-              "ms/frame " + " ".join(f"{k}={v:.1f}" for k, v in prof.items()) + f" other={other:.1f}",
-              flush=True)
+        print(f"{name} ({mode}): {out[name]:.2f} fps over {len(recs)} frames ({tracked} tracked, "
+              f"{len(slam.map)} keyframes); "
+              "ms/frame " + " ".join(f"{k}={v:.1f}" for k, v in prof.items()) + f" other={other:.1f}; "
+              f"machine reference {ref_before:.1f} ms before, {ref_after:.1f} after", flush=True)
     print(json.dumps(out))
     return 0
 
