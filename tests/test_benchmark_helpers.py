@@ -1,5 +1,5 @@
-"""The helpers of the benchmarks: depth_sync.py's depth re-rendering (the RGB-depth offset oracle) and
-slam_accuracy.py's forward-then-backward revisit."""
+"""The helpers of the benchmarks: depth_sync.py's depth re-rendering (the RGB-depth offset oracle),
+slam_accuracy.py's forward-then-backward revisit and ate_alignment.py's two alignments."""
 
 import sys
 from pathlib import Path
@@ -7,10 +7,13 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from ate_alignment import conditioning, orientation_alignment  # noqa: E402
 from depth_sync import warp_depth  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
 from slam_accuracy import revisit  # noqa: E402
 
 from advslam.data.tum import Frame, read_groundtruth  # noqa: E402
+from advslam.eval.metrics import write_tum  # noqa: E402
 
 K = np.array([[517.3, 0, 318.6], [0, 516.5, 255.3], [0, 0, 1.0]])
 
@@ -63,3 +66,49 @@ def test_revisit_plays_forward_then_backward_with_its_groundtruth(tmp_path):
     ts, poses = read_groundtruth(gt)
     np.testing.assert_allclose(ts, [out[k].timestamp for k in (0, 2, 4)])  # the frame without a pose has none
     np.testing.assert_allclose(poses[:, 0], [0.0, 0.2, 0.0], atol=1e-9)
+
+
+def _turning_in_place(n: int = 120) -> list[np.ndarray]:
+    """A camera turning +-40 deg about a vertical axis 5 cm behind it: fr1_rpy's kind of motion."""
+    out = []
+    for a in np.deg2rad(40) * np.sin(np.linspace(0, 4 * np.pi, n)):
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_euler("y", a).as_matrix()
+        T[:3, 3] = T[:3, :3] @ [0, 0, 0.05] + [1.0, 0.5, 1.5]
+        out.append(T)
+    return out
+
+
+def test_orientation_alignment_recovers_a_rotation_of_the_whole_trajectory():
+    R0 = Rotation.from_rotvec([0.3, -0.5, 0.2]).as_matrix()
+    R_gt = np.array([T[:3, :3] for T in _turning_in_place()])
+    np.testing.assert_allclose(orientation_alignment(R_gt, np.einsum("ij,njk->nik", R0.T, R_gt)), R0, atol=1e-12)
+
+
+def test_both_alignments_undo_a_rigid_motion_and_the_position_fit_spends_rotation_on_noise(tmp_path):
+    gt = _turning_in_place()
+    ts = 100.0 + np.arange(len(gt)) / 30
+    write_tum(tmp_path / "gt.txt", ts, gt)
+    M = np.eye(4)
+    M[:3, :3], M[:3, 3] = Rotation.from_rotvec([0.1, 0.7, -0.2]).as_matrix(), [0.3, -0.2, 0.1]
+    write_tum(tmp_path / "rigid.txt", ts, [M @ T for T in gt])
+    m = conditioning(str(tmp_path / "gt.txt"), str(tmp_path / "rigid.txt"))
+    assert m["frames"] == len(gt)
+    for k in ("ate_rmse_se3_m", "ate_orientation_aligned_m", "rpe_frame_mm"):
+        assert m[k] < 1e-6, k
+    for k in ("orientation_after_ate_deg", "orientation_aligned_deg", "rpe_frame_deg"):
+        assert m[k] < 1e-3, k
+
+    # Exact orientations, 1 cm of noise on positions that span only ~7 cm: the position fit is the better
+    # one for positions (Umeyama's optimum), and pays for it by turning the orientations away.
+    rng = np.random.default_rng(0)
+    noisy = []
+    for T in gt:
+        T = T.copy()
+        T[:3, 3] += rng.normal(0, 0.01, 3)
+        noisy.append(M @ T)
+    write_tum(tmp_path / "noisy.txt", ts, noisy)
+    m = conditioning(str(tmp_path / "gt.txt"), str(tmp_path / "noisy.txt"))
+    assert m["orientation_aligned_deg"] < 1e-3
+    assert m["ate_rmse_se3_m"] <= m["ate_orientation_aligned_m"]
+    assert m["orientation_after_ate_deg"] > 1.0
