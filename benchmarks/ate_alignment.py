@@ -6,7 +6,8 @@ The TUM ATE (``evo_ape tum GT EST -a``) aligns the estimate to the groundtruth b
 fits the *positions* (Umeyama), and reports what is left. On a sequence whose camera turns in place (fr1_rpy)
 the positions span a few decimetres, so that fit has a rotation to spare: it may turn the whole estimate
 away from the groundtruth's orientations to shave the position error. This prints, per trajectory, on the
-frames it shares with the groundtruth (evo's association, ``--max-diff`` seconds):
+frames it shares with the groundtruth (evo's association within ``--max-diff`` seconds; by default the
+tolerance ``metrics.json`` uses, :data:`advslam.eval.metrics.MAX_DIFF`):
 
 - ``ate_rmse_se3_m``: the standard ATE (what ``metrics.json`` holds);
 - ``orientation_after_ate_deg``: the mean angle between each aligned orientation and the groundtruth's. A
@@ -14,10 +15,12 @@ frames it shares with the groundtruth (evo's association, ``--max-diff`` seconds
 - ``ate_orientation_aligned_m``: the position RMSE when the alignment's rotation is fitted to the
   orientations instead (the chordal mean of ``R_gt R_est^T``; no evo function aligns by orientation), its
   translation then to the positions; ``orientation_aligned_deg``: the orientation error left by it;
-- ``rpe_frame_mm`` / ``rpe_frame_deg``: evo's RPE between consecutive frames, mean (no alignment at all).
+- ``rpe_frame_mm`` / ``rpe_frame_deg``: evo's RPE between consecutive associated frames, mean (no alignment
+  at all; a trajectory that skipped frames has longer steps).
 
-Give a peer's trajectory (``../shared/data/tum/reference/rgbdslam/``) after ours to compare both on the same
-frames: every trajectory is cut to the time span of the first one given (a head's groundtruth runs on past
+Give a peer's trajectory (``../shared/data/tum/reference/rgbdslam/``) after ours to compare both over the same
+stretch of the sequence: every trajectory is cut to the time span of the first one given (each keeps its own
+timestamps) (a head's groundtruth runs on past
 its last frame, and a peer's trajectory covers the whole sequence). Prints one line per trajectory and, as
 its LAST line, one JSON object ``{EST path: {metric: value}}``.
 """
@@ -30,6 +33,8 @@ import sys
 
 import numpy as np
 
+from advslam.eval.metrics import MAX_DIFF
+
 
 def _angles_deg(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
     """(N,) angle of ``R_a[i]^T R_b[i]`` in degrees."""
@@ -38,13 +43,13 @@ def _angles_deg(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
 
 
 def orientation_alignment(R_gt: np.ndarray, R_est: np.ndarray) -> np.ndarray:
-    """The rotation R minimising sum ||R_gt[i] - R R_est[i]||_F (chordal mean of R_gt R_est^T, via SVD)."""
+    """The rotation R minimising sum ||R_gt[i] - R R_est[i]||_F^2 (chordal mean of R_gt R_est^T, via SVD)."""
     M = np.einsum("nij,nkj->ik", R_gt, R_est)
     U, _, Vt = np.linalg.svd(M)
     return U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
 
 
-def conditioning(gt_path: str, est_path: str, max_diff: float = 0.02,
+def conditioning(gt_path: str, est_path: str, max_diff: float = MAX_DIFF,
                  span: tuple[float, float] | None = None) -> dict:
     """The metrics above for one trajectory, on its frames within ``span`` (seconds; None: all)."""
     import copy
@@ -89,8 +94,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("groundtruth")
     ap.add_argument("estimates", nargs="+")
-    ap.add_argument("--max-diff", type=float, default=0.02, help="association tolerance, s (evo's default 0.01; "
-                    "the TUM tools' 0.02)")
+    ap.add_argument("--max-diff", type=float, default=MAX_DIFF,
+                    help="association tolerance, s (default %(default)s, as metrics.json)")
     args = ap.parse_args(argv)
     from evo.tools import file_interface
 

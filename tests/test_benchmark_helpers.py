@@ -85,6 +85,21 @@ def test_orientation_alignment_recovers_a_rotation_of_the_whole_trajectory():
     np.testing.assert_allclose(orientation_alignment(R_gt, np.einsum("ij,njk->nik", R0.T, R_gt)), R0, atol=1e-12)
 
 
+def test_orientation_alignment_is_the_least_squares_rotation_of_noisy_orientations():
+    R_gt = np.array([T[:3, :3] for T in _turning_in_place()])
+    noise = Rotation.from_rotvec(np.random.default_rng(1).normal(0, 0.05, (len(R_gt), 3))).as_matrix()
+    R_est = np.einsum("nij,njk->nik", noise, R_gt)  # each orientation off by ~5 deg its own way
+
+    def cost(R):
+        return float(((R_gt - np.einsum("ij,njk->nik", R, R_est)) ** 2).sum())
+
+    R = orientation_alignment(R_gt, R_est)
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) > 0
+    for rv in np.random.default_rng(2).normal(0, 0.01, (20, 3)):  # every nearby rotation costs more
+        assert cost(Rotation.from_rotvec(rv).as_matrix() @ R) > cost(R)
+
+
 def test_both_alignments_undo_a_rigid_motion_and_the_position_fit_spends_rotation_on_noise(tmp_path):
     gt = _turning_in_place()
     ts = 100.0 + np.arange(len(gt)) / 30
