@@ -18,7 +18,10 @@ only, PnP only, PnP + odometry, + BA, + local map, + loop closure = ``full``); t
 the step. ``--revisit`` plays each sequence forward and then backward (re-stamped at its median frame
 interval, the groundtruth with it), so that every place is seen twice: a probe of map reuse, loop closure and
 relocalisation on real frames, which the short heads otherwise do not show (the judged full sequences
-revisit their scenes for 700-800 frames). Its sequences are named ``<name>_revisit``.
+revisit their scenes for 700-800 frames). Its sequences are named ``<name>_revisit``. Played backward, a
+rolling shutter reads its rows bottom to top, which no camera of the sequence does, so the revisit runs with
+``rolling_shutter=false`` (the compensation is measured on the forward sequences; ``--set rolling_shutter=true``
+runs it anyway).
 """
 
 from __future__ import annotations
@@ -100,6 +103,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--revisit", action="store_true", help="play each sequence forward, then backward")
     args = ap.parse_args(argv)
     overrides = _overrides(args.set, ap)
+    if args.revisit:
+        overrides.setdefault("rolling_shutter", False)
     # (label, profile, switches): a profile's own defaults, or an ablation step's switches over ``full``.
     variants = ([(step, "full", sw) for step, sw in ABLATION.items()] if args.ablation
                 else [(prof, prof, {}) for prof in args.profiles.split(",")])

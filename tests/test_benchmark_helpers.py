@@ -1,5 +1,6 @@
 """The helpers of the benchmarks: depth_sync.py's depth re-rendering (the RGB-depth offset oracle),
-slam_accuracy.py's forward-then-backward revisit and ate_alignment.py's two alignments."""
+rolling_shutter.py's rectification (the rolling-shutter oracle), slam_accuracy.py's forward-then-backward
+revisit and ate_alignment.py's two alignments."""
 
 import sys
 from pathlib import Path
@@ -9,6 +10,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from ate_alignment import conditioning, orientation_alignment  # noqa: E402
 from depth_sync import warp_depth  # noqa: E402
+from rolling_shutter import angular_velocity, rectify_maps  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 from slam_accuracy import revisit  # noqa: E402
 
@@ -16,6 +18,7 @@ from advslam.data.tum import Frame, read_groundtruth  # noqa: E402
 from advslam.eval.metrics import write_tum  # noqa: E402
 
 K = np.array([[517.3, 0, 318.6], [0, 516.5, 255.3], [0, 0, 1.0]])
+DIST = np.array([0.2624, -0.9531, -0.0054, 0.0026, 1.1633])  # fr1's lens: the warps must undo it exactly
 
 
 def _plane(z: float = 2.0) -> np.ndarray:
@@ -127,3 +130,30 @@ def test_both_alignments_undo_a_rigid_motion_and_the_position_fit_spends_rotatio
     assert m["orientation_aligned_deg"] < 1e-3
     assert m["ate_rmse_se3_m"] <= m["ate_orientation_aligned_m"]
     assert m["orientation_after_ate_deg"] > 1.0
+
+
+def test_a_still_camera_needs_no_rolling_shutter_rectification():
+    mx, my = rectify_maps(K, DIST, (640, 480), np.zeros(3), 0.03)
+    u, v = np.meshgrid(np.arange(640), np.arange(480))
+    np.testing.assert_allclose(mx, u, atol=1e-3)
+    np.testing.assert_allclose(my, v, atol=1e-3)
+
+
+def test_a_panning_camera_shears_its_rows_about_the_middle_one():
+    omega, readout = np.array([0.0, np.deg2rad(120), 0.0]), 0.03  # 120 deg/s about the vertical axis
+    mx, my = rectify_maps(K, DIST, (640, 480), omega, readout)
+    # Row v was exposed (v - 240) / 480 * 30 ms after the timestamp: the first row 15 ms before it, when the
+    # camera pointed fx * 15 ms * omega = 16 px the other way; the middle row is the timestamp's.
+    shift = K[0, 0] * readout / 2 * omega[1]
+    assert abs(mx[240, 320] - 320) < 0.05
+    assert abs((mx[0, 320] - 320) - shift) < 0.1 * shift
+    assert abs((mx[479, 320] - 320) + shift) < 0.1 * shift
+    np.testing.assert_allclose(my[:, 320], np.arange(480), atol=0.2)  # a pan moves pixels along their rows
+
+
+def test_angular_velocity_is_the_relative_rotation_over_the_time():
+    T_a = np.eye(4)
+    T_a[:3, :3] = Rotation.from_rotvec([0.2, -0.1, 0.4]).as_matrix()
+    T_b = T_a.copy()
+    T_b[:3, :3] = T_a[:3, :3] @ Rotation.from_rotvec([0.0, 0.02, 0.0]).as_matrix()  # turned in its own frame
+    np.testing.assert_allclose(angular_velocity(T_a, T_b, 0.01), [0.0, 2.0, 0.0], atol=1e-9)

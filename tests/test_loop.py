@@ -356,15 +356,23 @@ def test_loop_closer_refuses_another_front_ends_keyframes(rpy, rpy_views):
 
 @pytest.mark.slow
 def test_the_full_profile_closes_loops_on_real_frames_and_they_lower_the_error(shared):
-    """In the pipeline: the rpy head's camera sweeps back over its start; the default (full) profile closes
-    a loop there, and its trajectory ends closer to groundtruth than the same run without loop closure."""
+    """In the pipeline: the rpy head's camera sweeps back over its start; the full profile closes a loop
+    there, and its trajectory ends closer to groundtruth than the same run without loop closure.
+
+    The frames are taken as recorded (``rolling_shutter=False``): rectified (the default), the tracker
+    drifts less and closes no loop on this head at all (over its 200 frames the ablation's +loop_closure row
+    equals +local_map). The mechanism on real frames is what is tested here; the synthetic loops below test
+    it under a global shutter."""
     from advslam.data.tum import TumSequence
     from advslam.slam.pipeline import SlamConfig
     from advslam.slam.run import run_slam
 
     seq = TumSequence(shared("data/tum/rgbd_dataset_freiburg1_rpy_head200"), max_frames=130)
-    runs = {lc: run_slam(seq, seq.camera, SlamConfig(features="xfeat", use_loop_closure=lc), progress=False)
-            for lc in (True, False)}
+
+    def config(**kw):
+        return SlamConfig(features="xfeat", rolling_shutter=False, **kw)
+
+    runs = {lc: run_slam(seq, seq.camera, config(use_loop_closure=lc), progress=False) for lc in (True, False)}
     assert runs[True].metrics["n_loop_corrections"] >= 1 and runs[False].metrics["n_loop_corrections"] == 0
     assert runs[True].metrics["ate_rmse_se3_m"] < runs[False].metrics["ate_rmse_se3_m"]
     # A correction moves the map under the tracker: the frames after it still track. (Not "no frame lost":
@@ -377,7 +385,7 @@ def test_the_full_profile_closes_loops_on_real_frames_and_they_lower_the_error(s
     # The default solves the pose graph in the loop worker beside tracking; its correction lands at the
     # keyframe after the one that closed the loop. In line, it lands at that keyframe itself.
     # (The runs part there: the map differs for one keyframe interval, so later loops need not agree.)
-    inline = run_slam(seq, seq.camera, SlamConfig(features="xfeat", loop_background=False), progress=False)
+    inline = run_slam(seq, seq.camera, config(loop_background=False), progress=False)
     assert inline.metrics["n_loop_corrections"] >= 1
     assert inline.metrics["ate_rmse_se3_m"] < runs[False].metrics["ate_rmse_se3_m"]
 
@@ -386,7 +394,7 @@ def test_the_full_profile_closes_loops_on_real_frames_and_they_lower_the_error(s
 
     late, early = first_landing(runs[True]), first_landing(inline)
     assert [k for k in runs[True].keyframe_indices if early < k <= late] == [late]  # the next keyframe
-    rerun = run_slam(seq, seq.camera, SlamConfig(features="xfeat"), progress=False)
+    rerun = run_slam(seq, seq.camera, config(), progress=False)
     np.testing.assert_array_equal(rerun.poses, runs[True].poses)  # bit-identical, the loop worker included
 
 

@@ -104,19 +104,30 @@ class RgbdOdometry:
         """Iteration budget of one refinement (a deterministic work count)."""
         return int(sum(self.iterations))
 
-    def prepare(self, rgb: np.ndarray, depth: np.ndarray) -> list[PreparedLevel]:
-        """A frame's pyramid of undistorted, downscaled images, finest first, prepared as a source."""
+    def prepare(self, rgb: np.ndarray, depth: np.ndarray, omega: np.ndarray | None = None) -> list[PreparedLevel]:
+        """A frame's pyramid of undistorted, downscaled images, finest first, prepared as a source. ``omega``:
+        the camera's angular velocity (rad/s) while a rolling shutter read the frame, to rectify it to a global
+        shutter (:mod:`advslam.slam.shutter`); None: as recorded."""
+        if omega is not None:
+            from advslam.slam.shutter import RectifyingMap
+
+            for level in self.levels:
+                if "shutter" not in level:
+                    level["shutter"] = RectifyingMap(self.camera, level["K"], level["size"])
+            maps = [level["shutter"].maps(omega) for level in self.levels]
+        else:
+            maps = [level["maps"] for level in self.levels]
         gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
         if self.scale < 1.0:
             # Pre-blur so the remap's bilinear sampling does not alias when it downsamples.
             gray = cv2.GaussianBlur(gray, (3, 3), 0)
-        g = cv2.remap(gray, *self.levels[0]["maps"], cv2.INTER_LINEAR).astype(np.float32) * np.float32(1 / 255)
+        g = cv2.remap(gray, *maps[0], cv2.INTER_LINEAR).astype(np.float32) * np.float32(1 / 255)
         Image = self._o3d.t.geometry.Image
         pyramid = []
         for lvl, level in enumerate(self.levels):
             if lvl:
                 g = cv2.pyrDown(g, dstsize=level["size"])
-            d = cv2.remap(depth, *level["maps"], cv2.INTER_NEAREST)
+            d = cv2.remap(depth, *maps[lvl], cv2.INTER_NEAREST)
             d[(d < DEPTH_MIN) | (d > DEPTH_MAX)] = 0.0
             # Open3D's hybrid term wants a 3-channel float colour image (it converts to intensity itself).
             g3 = np.ascontiguousarray(np.repeat(g[..., None], 3, axis=2))

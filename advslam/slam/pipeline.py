@@ -15,7 +15,10 @@ duplicating them) and its new landmarks into its covisible keyframes (ORB-SLAM2'
 landmarks tracking rarely finds and covisible keyframes whose landmarks three other keyframes see (ORB-SLAM2's
 culling, ``cull_keyframes``), calls the loop-closure hook (:mod:`advslam.slam.loophook`) and starts a
 windowed bundle adjustment (:mod:`advslam.slam.ba`). While LOST, every frame is matched against the whole
-keyframe database until one gives enough inliers (relocalisation). Profile ``vo`` tracks frame-to-keyframe
+keyframe database until one gives enough inliers (relocalisation). A rolling-shutter camera's frame (its
+``readout_s``) is first rectified to a global shutter with the motion model's rate: its keypoints and its
+odometry image (:mod:`advslam.slam.shutter`; ``rolling_shutter=False`` takes frames as recorded). Profile
+``vo`` tracks frame-to-keyframe
 with PnP-RANSAC and never relocalises. Non-keyframes store their pose relative to their reference keyframe,
 so the final trajectory follows the keyframes' refinement. The first frame defines the world (identity).
 """
@@ -41,6 +44,7 @@ from advslam.slam.loophook import LoopCloser, apply_correction
 from advslam.slam.map import Keyframe, Map
 from advslam.slam.matching import match_descriptors
 from advslam.slam.profiles import PROFILES, SWITCHES
+from advslam.slam.shutter import rectify_keypoints
 from advslam.slam.state import MAP_INITIALISED, Evidence, PoseSource, TrackingState, TrackingStateMachine
 from advslam.slam.tracking import KeypointIndex, max_descriptor_distance, optimize_pose, search_by_projection
 
@@ -168,6 +172,10 @@ class SlamConfig:
     #: reproducible, and the tracker's decisions amplify 1e-6 m into 1e-3 m of ATE over a sequence).
     #: False trades that for speed: about 8 ms a frame on 2 cores.
     deterministic: bool = True
+    #: rectify each frame of a rolling-shutter camera (``Camera.readout_s`` > 0: TUM's fr1 and fr2 Kinects) to
+    #: a global shutter with the motion model's rate (:mod:`advslam.slam.shutter`). On the fr1_rpy head (60
+    #: deg/s on average) it takes xfeat/full from 0.027 to 0.017 m ATE; False: every frame as recorded.
+    rolling_shutter: bool = True
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -262,16 +270,17 @@ class Slam:
     def __init__(self, camera: Camera, config: SlamConfig | None = None, loop: LoopCloser | None = None):
         """``loop``: a loop closer (:class:`~advslam.slam.loophook.LoopCloser`), called when the profile
         has loop closure."""
-        self.camera = camera
         self.config = config or SlamConfig()
         c = self.config
+        # Without compensation the tracker sees a global shutter: one switch for keypoints and odometry.
+        self.camera = camera if c.rolling_shutter else dataclasses.replace(camera, readout_s=0.0)
         self.extractor = make_extractor(c.features, top_k=c.top_k, threshold=c.threshold,
                                         num_threads=c.num_threads)
         self.odometry = None
         if c.use_odometry:
             from advslam.slam.odometry import RgbdOdometry
 
-            self.odometry = RgbdOdometry(camera, scale=c.odom_scale, iterations=c.odom_iterations,
+            self.odometry = RgbdOdometry(self.camera, scale=c.odom_scale, iterations=c.odom_iterations,
                                          min_fitness=c.odom_min_fitness, threads=1 if c.deterministic else None)
         self.machine = TrackingStateMachine(c.min_inliers, c.weak_inliers, c.agree_dt, c.agree_dr,
                                             reloc_inliers=c.reloc_inliers, max_motion_dt=c.max_motion_dt,
@@ -286,6 +295,7 @@ class Slam:
         self._reloc_at: int | None = None  # record count at the last relocalisation
         self._velocity: np.ndarray | None = None  # the predicted motion to the frame being tracked
         self._rate = None  # (rotation vector, translation) per second, as last tracked; None: no motion model
+        self._shutter_rate = None  # the rolling shutter's rate (rad/s) for the next frame; None: as recorded
         self.map = Map()
         self.records: list[FrameRecord] = []
         self.ref: Keyframe | None = None
@@ -341,6 +351,18 @@ class Slam:
             D = np.linalg.inv(self.world_pose(prev)) @ self.world_pose(rec)
             dt = rec.timestamp - prev.timestamp
             self._rate = (Rotation.from_matrix(D[:3, :3]).as_rotvec() / dt, D[:3, 3] / dt)
+        self._shutter_rate = None
+        if self._rate is not None and self.camera.readout_s:
+            # The rolling shutter's rate over the last two intervals when the frame before tracked too: a pose's
+            # error enters a rate as error / baseline, and a wrong rate shears the next frame and every landmark
+            # it creates (measured on the fr1_rpy head, xfeat/full: with the one-interval rate the run fell
+            # into a wrong pose in the fast stretch at some readouts and not at others).
+            first = self.records[-3] if len(self.records) >= 3 else None
+            if first is not None and first.tracked and not prev.relocalized and prev.timestamp > first.timestamp:
+                R = self.world_pose(first)[:3, :3].T @ self.world_pose(rec)[:3, :3]
+                self._shutter_rate = Rotation.from_matrix(R).as_rotvec() / (rec.timestamp - first.timestamp)
+            else:
+                self._shutter_rate = self._rate[0]
 
     def _predict_for(self, timestamp: float) -> None:
         """Scale the velocity to the interval up to the new frame (``_velocity``, used by :meth:`_motion_model`)."""
@@ -367,14 +389,16 @@ class Slam:
     # ------------------------------------------------------------------ per frame
     def extract(self, frame: Frame) -> tuple[Features, float, list | None]:
         """Check ``frame`` and run the front end on it: ``(features, seconds, odometry image)``, the last the
-        dense odometry's prepared pyramid of the frame (None without odometry). They depend on the image
-        alone, never on the tracker's state, so :func:`track` may extract the next frame's while this one
-        is tracked (``prefetch``), which also takes the pyramid's ~2.5 ms off the tracking path."""
+        dense odometry's prepared pyramid of the frame (None without odometry, or for a rolling-shutter
+        camera, whose pyramid needs the tracker's rate and is made in :meth:`process`). They depend on the
+        image alone, never on the tracker's state, so :func:`track` may extract the next frame's while this
+        one is tracked (``prefetch``), which also takes the pyramid's ~2.5 ms off the tracking path."""
         self._check_frame(frame)
         t = time.perf_counter()
         feats = self.extractor(frame.rgb)  # the front end keeps its threads (torch, OpenCV)
         seconds = time.perf_counter() - t
-        odo = None if self.odometry is None else self.odometry.prepare(frame.rgb, frame.depth)
+        # A rolling shutter's frame is rectified with the tracker's rate, known only when its turn comes.
+        odo = None if self.odometry is None or self.camera.readout_s else self.odometry.prepare(frame.rgb, frame.depth)
         return feats, seconds, odo
 
     def process(self, frame: Frame, extracted: Future | None = None) -> FrameRecord:
@@ -401,6 +425,13 @@ class Slam:
                 logger.warning("frame %d (%s): %s; tracking it by PnP only, no keyframe (%d such frame(s) so far)",
                                frame.index, frame.depth_path, self._depth_msg(rec), self._no_depth)
         uv = undistort_points(self.camera, feats.keypoints)
+        if self.camera.readout_s:
+            # The motion model's rate (None: no two tracked frames before this one: taken as recorded).
+            omega = self._shutter_rate
+            if omega is not None:
+                uv = rectify_keypoints(self.camera, uv, feats.keypoints[:, 1], omega)
+            if self.odometry is not None:
+                self._odo_image = self.odometry.prepare(frame.rgb, frame.depth, omega)
         z = sample_depth(frame.depth, feats.keypoints) if has_depth else np.zeros(len(feats))
 
         if self.records:
