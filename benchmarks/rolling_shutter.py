@@ -1,6 +1,7 @@
 """Does the Kinect's rolling shutter limit the SLAM's accuracy? A groundtruth oracle answers it.
 
     python benchmarks/rolling_shutter.py [SEQ_DIR] [--readout-ms 30,-30] [--features xfeat] [--seed 0]
+                                         [--backward]
 
 The Kinect's colour camera is a CMOS sensor with a rolling shutter: its rows are exposed one after another over
 the readout time, so while the camera turns each row sees the scene from a slightly different orientation. At
@@ -14,7 +15,10 @@ included; the translation over a few milliseconds is ignored, as it is mm). Then
 these Kinects: a negative value reads the rows bottom to top. If no readout lowers the ATE, compensating the
 shutter with an estimated velocity will not either. Beside the oracle's runs (``oracle <ms>``) come the
 recorded frames as they are (``recorded``) and with the tracker's compensation at the camera's readout
-(``tracker <ms>``, :mod:`advslam.slam.shutter`, the default). Default sequence: the shared fr1_rpy head.
+(``tracker <ms>``, :mod:`advslam.slam.shutter`, the default). ``--backward`` plays the sequence time-reversed
+(re-stamped at its median frame interval, the groundtruth with it): a reversed rolling-shutter video is one
+read bottom to top, so the camera's readout is negated, and the tracker meets motion it was never run on.
+Default sequence: the shared fr1_rpy head.
 Prints one line per run and, as its LAST line, one JSON object ``{run: {ate_rmse_se3_m, untracked_pct,
 false_tracked_pct}}``.
 """
@@ -77,6 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--features", default="xfeat")
     ap.add_argument("--profile", default="full")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--backward", action="store_true", help="play the sequence time-reversed (readout negated)")
     args = ap.parse_args(argv)
     seq_dir = args.seq_dir
     if seq_dir is None:
@@ -90,7 +95,24 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"{seq_dir}: no groundtruth.txt; the oracle needs the true motion")
     frames = list(seq)
     cam = seq.camera
-    gt_ts, gt = read_groundtruth(seq.groundtruth_path)
+    gt_path = seq.groundtruth_path
+    tmp = None
+    if args.backward:
+        import dataclasses
+        import tempfile
+        from pathlib import Path
+
+        from advslam.eval.metrics import write_tum
+
+        ts = np.array([f.timestamp for f in frames])
+        step = float(np.median(np.diff(ts)))
+        frames = [f.replace(index=k, timestamp=ts[0] + k * step) for k, f in enumerate(reversed(frames))]
+        have = [f for f in frames if f.pose is not None]
+        tmp = tempfile.TemporaryDirectory(prefix="rolling_shutter_")
+        gt_path = Path(tmp.name) / "groundtruth.txt"
+        write_tum(gt_path, np.array([f.timestamp for f in have]), [f.pose for f in have])
+        cam = dataclasses.replace(cam, readout_s=-cam.readout_s)
+    gt_ts, gt = read_groundtruth(gt_path)
     h_s = 0.01  # the angular velocity over +-10 ms of groundtruth (100 Hz)
     t = np.array([f.timestamp for f in frames])
     before, after = interpolate_poses(gt_ts, gt, t - h_s), interpolate_poses(gt_ts, gt, t + h_s)
@@ -113,11 +135,14 @@ def main(argv: list[str] | None = None) -> int:
         runs.append((f"tracker {1000 * cam.readout_s:g} ms", frames, True))
     for name, run_frames, compensate in runs:
         cfg = SlamConfig(features=args.features, profile=args.profile, seed=args.seed, rolling_shutter=compensate)
-        res = run_slam(run_frames, cam, cfg, gt_path=seq.groundtruth_path, progress=False, prefetch=True)
+        res = run_slam(run_frames, cam, cfg, gt_path=gt_path, progress=False, prefetch=True)
         out[name] = m = {k: float(res.metrics[k]) for k in METRICS}
-        print(f"{seq.name} {args.features}/{args.profile} seed={args.seed} {name} "
+        label = seq.name + (" backward" if args.backward else "")
+        print(f"{label} {args.features}/{args.profile} seed={args.seed} {name} "
               f"(turning {rates.mean():.0f} deg/s on average, {rates.max():.0f} at most): "
               + " ".join(f"{k}={v:.4f}" for k, v in m.items()), file=sys.stderr, flush=True)
+    if tmp is not None:
+        tmp.cleanup()
     print(json.dumps(out))
     return 0
 

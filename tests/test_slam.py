@@ -307,4 +307,10 @@ def test_cli_runs_and_prints_metrics(head, tmp_path):
     assert len(_rows(out / "frames.csv")) == 10 and (out / "metrics.json").is_file()
     m = json.loads((out / "metrics.json").read_text())
     assert m["profile"] == "orbslam2" and m["config"]["use_odometry"] is False
+    assert m["config"]["rolling_shutter"] is True  # the fr1 Kinect's shutter is compensated by default
     assert all(r["t_odometry"] == "0.00000" for r in _rows(out / "frames.csv"))
+    proc = subprocess.run([sys.executable, "-m", "advslam.cli", "slam", str(head.root), "--features", "orb",
+                           "--out", str(tmp_path / "gs"), "--max-frames", "6", "--no-progress", "--global-shutter"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads((tmp_path / "gs" / "metrics.json").read_text())["config"]["rolling_shutter"] is False

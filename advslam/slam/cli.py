@@ -26,6 +26,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-pnp", action="store_true", help="ablation: dense odometry only")
     p.add_argument("--no-odometry", action="store_true", help="ablation: PnP only")
     p.add_argument("--no-ba", action="store_true", help="ablation: no bundle adjustment")
+    p.add_argument("--global-shutter", action="store_true",
+                   help="take frames as recorded, without rectifying a rolling shutter (the camera's readout_s; "
+                        "SlamConfig.rolling_shutter=False)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--live", action="store_true",
                    help="faster, not bit-reproducible: the dense odometry on every core (deterministic=False)")
@@ -50,7 +53,8 @@ def _slam(args: argparse.Namespace) -> int:
     if args.no_ba:
         kw["use_ba"] = False
     config = SlamConfig(features=args.features, profile=args.profile, top_k=args.top_k, threshold=args.threshold,
-                        use_pnp=not args.no_pnp, seed=args.seed, deterministic=not args.live, **kw)
+                        use_pnp=not args.no_pnp, seed=args.seed, deterministic=not args.live,
+                        rolling_shutter=not args.global_shutter, **kw)
     # Staged: a failed rerun leaves the previous run whole, never a new frames.csv beside an old trajectory.
     with staged(args.out, SLAM_OUTPUTS) as tmp:
         # The front end runs a frame ahead: nothing here reacts to a record, and the result is the same.
