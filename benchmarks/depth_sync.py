@@ -43,9 +43,25 @@ def warp_depth(depth: np.ndarray, K: np.ndarray, T_cd: np.ndarray) -> np.ndarray
     return np.asarray(out.as_tensor().numpy(), np.float32).reshape(h, w)
 
 
-def main(argv: list[str] | None = None) -> int:
-    from advslam.data.tum import TumSequence, _read_list, interpolate_poses, read_groundtruth
+def oracle_sequence(ap: argparse.ArgumentParser, seq_dir):
+    """The sequence a groundtruth oracle runs on: ``seq_dir``, or by default the shared fr1_rpy head; an
+    argparse error when it cannot be found or has no groundtruth (an oracle needs the true motion)."""
+    from advslam.data.tum import TumSequence
     from advslam.paths import shared_dir
+
+    if seq_dir is None:
+        root = shared_dir()
+        if root is None:
+            ap.error("no SEQ_DIR given and ADVSLAM_SHARED is not set")
+        seq_dir = root / "data/tum/rgbd_dataset_freiburg1_rpy_head200"
+    seq = TumSequence(seq_dir)
+    if not seq.groundtruth_path.is_file():
+        ap.error(f"{seq_dir}: no groundtruth.txt; the oracle needs the true motion")
+    return seq
+
+
+def main(argv: list[str] | None = None) -> int:
+    from advslam.data.tum import _read_list, interpolate_poses, read_groundtruth
     from advslam.slam.pipeline import SlamConfig
     from advslam.slam.run import run_slam
 
@@ -59,16 +75,8 @@ def main(argv: list[str] | None = None) -> int:
     modes = args.modes.split(",")
     if unknown := sorted(set(modes) - set(MODES)):
         ap.error(f"--modes: unknown {unknown}; choose from {list(MODES)}")
-    seq_dir = args.seq_dir
-    if seq_dir is None:
-        root = shared_dir()
-        if root is None:
-            ap.error("no SEQ_DIR given and ADVSLAM_SHARED is not set")
-        seq_dir = root / "data/tum/rgbd_dataset_freiburg1_rpy_head200"
     logging.basicConfig(level=logging.WARNING)
-    seq = TumSequence(seq_dir)
-    if not seq.groundtruth_path.is_file():
-        ap.error(f"{seq_dir}: no groundtruth.txt; the oracle needs the true motion")
+    seq = oracle_sequence(ap, args.seq_dir)
     frames = list(seq)
     # The depth images' own stamps, through the reader that checked depth.txt for the sequence.
     depth_ts = {(seq.root / name).resolve(): ts for _, ts, (name,) in _read_list(seq.root / "depth.txt", None)}

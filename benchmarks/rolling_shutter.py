@@ -70,8 +70,9 @@ def angular_velocity(T_a: np.ndarray, T_b: np.ndarray, dt: float) -> np.ndarray:
 def main(argv: list[str] | None = None) -> int:
     import cv2
 
-    from advslam.data.tum import TumSequence, interpolate_poses, read_groundtruth
-    from advslam.paths import shared_dir
+    from depth_sync import oracle_sequence
+
+    from advslam.data.tum import interpolate_poses, read_groundtruth
     from advslam.slam.pipeline import SlamConfig
     from advslam.slam.run import run_slam
 
@@ -83,16 +84,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--backward", action="store_true", help="play the sequence time-reversed (readout negated)")
     args = ap.parse_args(argv)
-    seq_dir = args.seq_dir
-    if seq_dir is None:
-        root = shared_dir()
-        if root is None:
-            ap.error("no SEQ_DIR given and ADVSLAM_SHARED is not set")
-        seq_dir = root / "data/tum/rgbd_dataset_freiburg1_rpy_head200"
     logging.basicConfig(level=logging.WARNING)
-    seq = TumSequence(seq_dir)
-    if not seq.groundtruth_path.is_file():
-        ap.error(f"{seq_dir}: no groundtruth.txt; the oracle needs the true motion")
+    seq = oracle_sequence(ap, args.seq_dir)
     frames = list(seq)
     cam = seq.camera
     gt_path = seq.groundtruth_path
@@ -102,15 +95,11 @@ def main(argv: list[str] | None = None) -> int:
         import tempfile
         from pathlib import Path
 
-        from advslam.eval.metrics import write_tum
+        from slam_accuracy import replay
 
-        ts = np.array([f.timestamp for f in frames])
-        step = float(np.median(np.diff(ts)))
-        frames = [f.replace(index=k, timestamp=ts[0] + k * step) for k, f in enumerate(reversed(frames))]
-        have = [f for f in frames if f.pose is not None]
         tmp = tempfile.TemporaryDirectory(prefix="rolling_shutter_")
         gt_path = Path(tmp.name) / "groundtruth.txt"
-        write_tum(gt_path, np.array([f.timestamp for f in have]), [f.pose for f in have])
+        frames = replay(frames, list(range(len(frames) - 1, -1, -1)), gt_path)
         cam = dataclasses.replace(cam, readout_s=-cam.readout_s)
     gt_ts, gt = read_groundtruth(gt_path)
     h_s = 0.01  # the angular velocity over +-10 ms of groundtruth (100 Hz)

@@ -52,20 +52,25 @@ def _sequences(args, ap) -> list[Path]:
     return [root / "data/tum" / h for h in HEADS] + [ensure_synthetic(frames=args.synth_frames, seed=0)]
 
 
-def revisit(frames: list, gt_dir: Path, name: str) -> tuple[list, Path]:
-    """``frames`` then the same frames backwards (the last not twice), re-stamped at the median frame interval
-    from the first timestamp, and a groundtruth file for them in ``gt_dir`` (frames without groundtruth have
-    none there either)."""
+def replay(frames: list, order: list[int], gt_path: Path) -> list:
+    """``frames`` in ``order``, re-stamped at their median frame interval from the first timestamp, with a
+    groundtruth file for them at ``gt_path`` (frames without groundtruth have none there either)."""
     from advslam.eval.metrics import write_tum
 
-    order = list(range(len(frames))) + list(range(len(frames) - 2, -1, -1))
     ts = np.array([f.timestamp for f in frames])
     dt = float(np.median(np.diff(ts))) if len(ts) > 1 else 1 / 30
     out = [frames[i].replace(index=k, timestamp=ts[0] + k * dt) for k, i in enumerate(order)]
     have = [f for f in out if f.pose is not None]
-    gt_path = gt_dir / f"{name}_revisit_groundtruth.txt"
     write_tum(gt_path, np.array([f.timestamp for f in have]), [f.pose for f in have])
-    return out, gt_path
+    return out
+
+
+def revisit(frames: list, gt_dir: Path, name: str) -> tuple[list, Path]:
+    """``frames`` then the same frames backwards (the last not twice), :func:`replay`-ed, and the path of their
+    groundtruth in ``gt_dir``."""
+    gt_path = gt_dir / f"{name}_revisit_groundtruth.txt"
+    order = list(range(len(frames))) + list(range(len(frames) - 2, -1, -1))
+    return replay(frames, order, gt_path), gt_path
 
 
 def _overrides(pairs: list[str], ap) -> dict:

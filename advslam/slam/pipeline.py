@@ -18,9 +18,9 @@ windowed bundle adjustment (:mod:`advslam.slam.ba`). While LOST, every frame is 
 keyframe database until one gives enough inliers (relocalisation). A rolling-shutter camera's frame (its
 ``readout_s``) is first rectified to a global shutter with the motion model's rate: its keypoints and its
 odometry image (:mod:`advslam.slam.shutter`; ``rolling_shutter=False`` takes frames as recorded). Profile
-``vo`` tracks frame-to-keyframe
-with PnP-RANSAC and never relocalises. Non-keyframes store their pose relative to their reference keyframe,
-so the final trajectory follows the keyframes' refinement. The first frame defines the world (identity).
+``vo`` tracks frame-to-keyframe with PnP-RANSAC and never relocalises. Non-keyframes store their pose
+relative to their reference keyframe, so the final trajectory follows the keyframes' refinement. The first
+frame defines the world (identity).
 """
 
 from __future__ import annotations
