@@ -23,8 +23,9 @@ _COMMAND_MODULES = [
     "advslam.slam.cli",
     "advslam.detect.cli",
     "advslam.attacks.cli",
-    "advslam.experiment_cli",
-    "advslam.batch_cli",
+    "advslam.study.cli",
+    "advslam.batch.cli",
+    "advslam.report.cli",
 ]
 
 

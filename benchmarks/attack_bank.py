@@ -27,7 +27,7 @@ from advslam.attacks.apply import apply_perturbation
 from advslam.attacks.bank import PerturbationBank
 from advslam.attacks.base import STUDY_EPS, to_tensor
 from advslam.attacks.surrogates import load_surrogate
-from advslam.paths import shared_dir
+from advslam.core.paths import shared_dir
 
 logger = logging.getLogger("benchmarks.attack_bank")
 

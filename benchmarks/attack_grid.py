@@ -20,12 +20,12 @@ from pathlib import Path
 import pandas as pd
 
 from advslam.attacks import STUDY_EPS
-from advslam.demo import default_surrogate
+from advslam.study.demo import default_surrogate
 from advslam.attacks.config import AttackConfig
-from advslam.paths import shared_dir
-from advslam.provenance import atomic_write_text, git_sha
-from advslam.report import markdown_table
-from advslam.study import RANDOM_SURROGATE, run_grid
+from advslam.core.paths import shared_dir
+from advslam.core.provenance import atomic_write_text, git_sha
+from advslam.report.build import markdown_table
+from advslam.study.notebook import RANDOM_SURROGATE, run_grid
 
 NOISE_SEEDS = (0, 1, 2)
 COLUMNS = ("ate_mean_origin_m", "ate_rmse_se3_m", "untracked_pct", "median_inliers", "attacked_frac",

@@ -1,5 +1,5 @@
 """Benchmark: issue 11's break points. Per (SLAM profile, front end, attack): eps*, the smallest eps at which
->= 5 % of the frames are LOST (bisection in log eps, :mod:`advslam.breakpoints`), the same for the luma-matched
+>= 5 % of the frames are LOST (bisection in log eps, :mod:`advslam.study.breakpoints`), the same for the luma-matched
 noise control, the advantage eps*_noise / eps*_attack with a bootstrap 95 % CI over seeds, the margin left where
 no eps <= 0.30 breaks tracking, and the inlier margin curve (median and 5th-percentile PnP inliers vs eps).
 
@@ -22,7 +22,7 @@ within 31 % of the true one), 5 runs per search. PGD on xfeat costs ~2.6 s per f
 already run, so their PGD comes from the bank. Time scales with frames x seeds: 20 frames x 2 seeds took 671 s
 on this 2-core machine, so the defaults, 20 frames (5 % LOST = 1 frame) x 5 seeds (the issue's minimum for a
 CI), take ~28 min. The batch's ``10_breakpoints`` job (params/offline.yaml) runs exactly these defaults through
-the same :func:`advslam.breakpoints.break_point_table`; its minutes are in reports/README.md (section Batch).
+the same :func:`advslam.study.breakpoints.break_point_table`; its minutes are in reports/README.md (section Batch).
 
 Usage: ``python benchmarks/breakpoints.py [SEQ_DIR] [--frames 20] [--seeds 5] [--profiles orbslam2 vo]
 [--features xfeat] [--attacks whitebox,transfer,noise] [--rel-tol 0.35] [--steps 10] [--out DIR]``. Progress goes
@@ -39,8 +39,8 @@ import sys
 import tempfile
 import time
 
-from advslam.breakpoints import ATTACKS, EPS_MAX, LOST_FRACTION, TRANSFER, break_point_table
-from advslam.study import resolve_sequence
+from advslam.study.breakpoints import ATTACKS, EPS_MAX, LOST_FRACTION, TRANSFER, break_point_table
+from advslam.study.notebook import resolve_sequence
 
 
 def main() -> None:

@@ -47,7 +47,7 @@ def oracle_sequence(ap: argparse.ArgumentParser, seq_dir):
     """The sequence a groundtruth oracle runs on: ``seq_dir``, or by default the shared fr1_rpy head; an
     argparse error when it cannot be found or has no groundtruth (an oracle needs the true motion)."""
     from advslam.data.tum import TumSequence
-    from advslam.paths import shared_dir
+    from advslam.core.paths import shared_dir
 
     if seq_dir is None:
         root = shared_dir()
@@ -62,7 +62,7 @@ def oracle_sequence(ap: argparse.ArgumentParser, seq_dir):
 
 def main(argv: list[str] | None = None) -> int:
     from advslam.data.tum import _read_list, interpolate_poses, read_groundtruth
-    from advslam.slam.pipeline import SlamConfig
+    from advslam.slam.config import SlamConfig
     from advslam.slam.run import run_slam
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

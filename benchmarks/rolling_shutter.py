@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     from depth_sync import oracle_sequence
 
     from advslam.data.tum import interpolate_poses, read_groundtruth
-    from advslam.slam.pipeline import SlamConfig
+    from advslam.slam.config import SlamConfig
     from advslam.slam.run import run_slam
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

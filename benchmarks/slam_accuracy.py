@@ -44,7 +44,7 @@ def _sequences(args, ap) -> list[Path]:
     if args.seq_dirs:
         return [Path(p) for p in args.seq_dirs]
     from advslam.data.synth import ensure_synthetic
-    from advslam.paths import shared_dir
+    from advslam.core.paths import shared_dir
 
     root = shared_dir()
     if root is None:
@@ -76,7 +76,7 @@ def revisit(frames: list, gt_dir: Path, name: str) -> tuple[list, Path]:
 def _overrides(pairs: list[str], ap) -> dict:
     import dataclasses
 
-    from advslam.slam.pipeline import SlamConfig
+    from advslam.slam.config import SlamConfig
 
     fields = {f.name for f in dataclasses.fields(SlamConfig)} - {"features", "profile", "seed"}  # own flags
     out = {}
@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     from advslam.data.tum import TumSequence
     from advslam.slam.profiles import ABLATION, PROFILES
     from advslam.slam.run import run_slam
-    from advslam.slam.pipeline import SlamConfig
+    from advslam.slam.config import SlamConfig
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("seq_dirs", nargs="*")

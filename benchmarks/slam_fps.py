@@ -5,7 +5,7 @@
 Default sequence: the shared fr1_xyz head (640x480). Models are loaded and warmed up before timing; the time
 is the sum of the per-frame ``t_total`` (what ``Slam.process`` spends) plus the wait for the last
 bundle adjustment, which by default runs in a worker process beside tracking (``--ba-inline``: in line).
-The front end runs a frame ahead of the tracker, in a thread (``advslam.slam.pipeline.lookahead``, as
+The front end runs a frame ahead of the tracker, in a thread (``advslam.slam.system.lookahead``, as
 ``advslam slam`` runs; ``--no-prefetch``: in line), so a frame's time is the wait for its features plus the
 tracking, and the "features" stage printed is the front end's own time beside it.
 It times the live mode (``SlamConfig(deterministic=False)``: Open3D's odometry on every core, runs differ by
@@ -45,8 +45,9 @@ def reference_ms(repeats: int = 15) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     from advslam.data.tum import TumSequence
-    from advslam.paths import shared_dir
-    from advslam.slam.pipeline import Slam, SlamConfig, lookahead
+    from advslam.core.paths import shared_dir
+    from advslam.slam.config import SlamConfig
+    from advslam.slam.system import Slam, lookahead
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("seq_dir", nargs="?", default=None)
@@ -61,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="run bundle adjustment in the tracking thread (SlamConfig.ba_background=False)")
     ap.add_argument("--no-prefetch", action="store_true",
                     help="extract each frame's features in line, not one frame ahead beside tracking "
-                         "(advslam.slam.pipeline.lookahead; the same records either way)")
+                         "(advslam.slam.system.lookahead; the same records either way)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     seq_dir = args.seq_dir

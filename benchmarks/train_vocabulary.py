@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 
 from advslam.errors import SlamError
-from advslam.paths import shared_dir
+from advslam.core.paths import shared_dir
 from advslam.slam import vocabulary
 
 XYZ_HEAD = "data/tum/rgbd_dataset_freiburg1_xyz_head150"

@@ -2,10 +2,10 @@
 network, attacked with the matching loss, bring median PnP inliers to <= 10 % of the luma-matched noise
 control's (and how many frames does it make LOST)? And how close do transfer attacks get?
 
-A thin CLI over :func:`advslam.whitebox.compare` / :func:`advslam.whitebox.summarize`: on the first ``--frames``
+A thin CLI over :func:`advslam.study.whitebox.compare` / :func:`advslam.study.whitebox.summarize`: on the first ``--frames``
 frames from ``--start`` of a TUM sequence (default: the shared fr1_xyz head), for every seed of ``--seeds`` (the
 attack's and the RANSAC seed), the clean run, the white box (PGD with random start on ``feature:FE:match``), the
-transfer rungs named by ``--ladder`` (default none; ``all`` for :data:`advslam.whitebox.LADDER`) and both noise
+transfer rungs named by ``--ladder`` (default none; ``all`` for :data:`advslam.study.whitebox.LADDER`) and both noise
 controls. Perturbations go through the bank (``ADVSLAM_CACHE``) and runs are kept under ``--out``, so a rerun
 only reads back. The last output line is one JSON object ``{"control": {...}, "attacks": {name: {median_inliers,
 ratio_to_control, ci95, lost_pct, goal_met}}, ...}``.
@@ -21,8 +21,8 @@ import json
 import logging
 import tempfile
 
-from advslam import whitebox
-from advslam.study import records, resolve_sequence
+from advslam.study import whitebox
+from advslam.study.notebook import records, resolve_sequence
 
 
 def main() -> None:

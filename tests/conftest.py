@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from advslam.paths import shared_dir
+from advslam.core.paths import shared_dir
 
 XYZ_HEAD = "data/tum/rgbd_dataset_freiburg1_xyz_head150"
 

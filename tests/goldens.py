@@ -1,7 +1,7 @@
 """Recorded numbers the regression tests compare against, one entry per numerics fingerprint.
 
 A deterministic run is bit-identical only on one CPU feature set and package build
-(:func:`advslam.provenance.numerics_fingerprint`): the same commit gave the fr1_xyz head's orb ATE 0.010541428 m
+(:func:`advslam.core.provenance.numerics_fingerprint`): the same commit gave the fr1_xyz head's orb ATE 0.010541428 m
 on one machine and 0.010542067 m on an AVX-512/AMX one. So a golden file keeps one entry per fingerprint. Where
 this machine has an entry the test is exact (a refactor must not move a bit); where it has none the test
 compares with every recorded entry within what rounding can do across machines (:func:`close_across_machines`)
@@ -24,9 +24,9 @@ CROSS_MACHINE_PCT = 1.0
 
 
 def this_machine() -> dict:
-    from advslam.provenance import cpu_numeric_flags, numerics_fingerprint
+    from advslam.core.provenance import cpu_model, cpu_numeric_flags, numerics_fingerprint
 
-    return {"numerics": numerics_fingerprint(), "cpu": cpu_numeric_flags()}
+    return {"numerics": numerics_fingerprint(), "cpu_model": cpu_model(), "cpu": cpu_numeric_flags()}
 
 
 def entry_for(golden: dict) -> dict | None:

@@ -7,7 +7,6 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-import pytest
 
 import advslam
 
@@ -126,3 +125,11 @@ def test_no_import_cycle_in_the_package():
     graph, where = import_graph()
     comps = cycles(graph)
     assert not comps, _describe(graph, where, comps)
+
+
+def test_the_house_shows_the_study():
+    """Few modules loose at the top (the study's stages are subpackages) and no module too long to read."""
+    loose = sorted(p.name for p in ROOT.glob("*.py"))
+    assert len(loose) <= 8, f"modules loose at the top of advslam/: {loose}; put them in a subpackage"
+    long = {str(p.relative_to(ROOT)): n for p in ROOT.rglob("*.py") if (n := len(p.read_text().splitlines())) > 600}
+    assert not long, f"modules over 600 lines: {long}; split them by what they do"

@@ -12,8 +12,8 @@ import pandas as pd
 import pytest
 import yaml
 
-from advslam import batch
-from advslam.batch import collect_results, finished_key, load_config, run_batch
+from advslam.batch import runner as batch
+from advslam.batch.runner import collect_results, finished_key, load_config, run_batch
 from advslam.errors import ConfigError
 
 FAKE_PARAMETERS = 'value = 1\ncrash_if = ""\nkill_worker_if = ""\nfigures_dir = "figs"\n'
@@ -130,7 +130,7 @@ def test_batch_skips_resumes_and_collects(tmp_path: Path, nb_dir: Path) -> None:
     doubles = table[table["scrap"] == "double"].set_index("job")["value"].astype(int).to_dict()
     assert doubles == {"ok": 6, "crashy": 8}
     # Each invocation's record is kept: the first one's says it ran "ok", the resumed one's that it ran "crashy".
-    from advslam.batch import batch_records
+    from advslam.batch.runner import batch_records
 
     records = [{j["name"]: j["status"] for j in json.loads(p.read_text())["jobs"]} for p in batch_records(out)]
     assert records == [{"ok": "done", "crashy": "failed"}, {"ok": "skipped", "crashy": "done"}]
@@ -167,7 +167,7 @@ def test_the_record_is_written_as_jobs_finish(tmp_path: Path, nb_dir: Path, monk
     assert {j["name"]: j["status"] for j in final["jobs"]} == {"first": "done", "second": "done"}
     # A second invocation keeps the first one's final record once, however often it rewrites its own.
     run_batch(params, out, workers=0, progress=False)
-    from advslam.batch import batch_records
+    from advslam.batch.runner import batch_records
 
     records = [{j["name"]: j["status"] for j in json.loads(p.read_text())["jobs"]} for p in batch_records(out)]
     assert records == [{"first": "done", "second": "done"}, {"first": "skipped", "second": "skipped"}]
@@ -175,13 +175,13 @@ def test_the_record_is_written_as_jobs_finish(tmp_path: Path, nb_dir: Path, monk
 
 def test_changed_code_reexecutes_finished_jobs(tmp_path: Path, nb_dir: Path, monkeypatch) -> None:
     """A notebook executed by other code is not 'finished' for this code: its numbers may differ."""
-    import advslam.batch
+    import advslam.batch.params
 
     out = tmp_path / "out"
     params = _params(tmp_path, {"notebooks": str(nb_dir), "jobs": [{"notebook": "fake", "parameters": {"value": 2}}]})
     assert [r.status for r in run_batch(params, out, workers=0, progress=False)] == ["done"]
     assert [r.status for r in run_batch(params, out, workers=0, progress=False)] == ["skipped"]
-    monkeypatch.setattr(advslam.batch, "package_version", lambda: "another-version")
+    monkeypatch.setattr(advslam.batch.params, "package_version", lambda: "another-version")
     assert [r.status for r in run_batch(params, out, workers=0, progress=False)] == ["done"]
     assert [r.status for r in run_batch(params, out, workers=0, progress=False)] == ["skipped"]
 
@@ -202,7 +202,7 @@ def test_half_written_notebooks_are_ignored(tmp_path: Path, nb_dir: Path) -> Non
 
 
 def test_report_pivots_scraps_into_the_study_tables(tmp_path: Path) -> None:
-    from advslam.report import write_report
+    from advslam.report.build import write_report
 
     def row(seq, method, eps, ate, untracked, seed=0):
         return {"sequence": seq, "method": method, "eps": eps, "seed": seed, "ate_mean_origin_m": ate,
@@ -302,7 +302,7 @@ def test_killed_workers_fail_their_job_and_the_batch_goes_on(tmp_path: Path, nb_
 
 
 def test_a_second_invocation_keeps_the_first_ones_record(tmp_path: Path) -> None:
-    from advslam.batch import archive_batch_record, batch_records
+    from advslam.batch.runner import archive_batch_record, batch_records
 
     (tmp_path / "batch.json").write_text('{"jobs": [], "n": 1}')
     assert archive_batch_record(tmp_path) == tmp_path / "batch.1.json"
@@ -321,7 +321,7 @@ def test_no_workers_warns_then_gives_up(tmp_path: Path, nb_dir: Path, monkeypatc
     monkeypatch.setattr(batch, "NO_WORKERS_WARN_S", 0.0)
     params = _params(tmp_path, {"notebooks": str(nb_dir), "jobs": [{"notebook": "fake"}]})
     with LocalCluster(n_workers=0, processes=False, dashboard_address=None) as cluster:
-        with caplog.at_level(logging.WARNING, logger="advslam.batch"):
+        with caplog.at_level(logging.WARNING, logger="advslam.batch.runner"):
             (res,) = run_batch(params, tmp_path / "out", scheduler=cluster.scheduler_address,
                                no_workers_timeout=1.0, progress=False)
     assert res.status == "failed" and "no Dask workers" in res.error

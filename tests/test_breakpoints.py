@@ -8,7 +8,7 @@ import math
 
 import pytest
 
-from advslam.breakpoints import (EPS_MAX, EPS_MIN, LOST_FRACTION, FrameStats, SeedBreakPoint, find_break_point,
+from advslam.study.breakpoints import (EPS_MAX, EPS_MIN, LOST_FRACTION, FrameStats, SeedBreakPoint, find_break_point,
                                  frame_stats, summarize_cell)
 from advslam.errors import ConfigError, EvalError
 
@@ -105,7 +105,7 @@ def test_frame_stats_reads_a_frames_csv(tmp_path):
 def test_search_runs_on_real_frames(xyz_head, tmp_path):
     """Plumbing: the search drives run_experiment (orb, 4 real frames, the noise control) and reads frames.csv."""
     from advslam.attacks.config import AttackConfig
-    from advslam.experiment import run_experiment
+    from advslam.study.experiment import run_experiment
 
     def run_at(eps: float) -> FrameStats:
         r = run_experiment(xyz_head, AttackConfig(method="noise", channels="shared", eps=eps, seed=0),
@@ -125,7 +125,7 @@ def test_search_runs_on_real_frames(xyz_head, tmp_path):
 def test_break_point_table_pairs_seeds_reuses_runs_and_flattens(xyz_head, tmp_path):
     """The notebook's and the benchmark's table: clean + noise search per seed, paired cells, rerun reuses every
     run (no new run directory), and the flat rows carry one row per (profile, front end, attack)."""
-    from advslam.breakpoints import break_point_table, curve_rows, table_rows
+    from advslam.study.breakpoints import break_point_table, curve_rows, table_rows
 
     lines: list[str] = []
     kw = dict(frames=4, seeds=(0, 1), profiles=("vo",), features=("orb",), attacks=("noise", "whitebox"),

@@ -13,7 +13,7 @@ import pytest
 
 from advslam.data import TumSequence
 from advslam.errors import ConfigError
-from advslam.experiment import AttackConfig, run_experiment
+from advslam.study.experiment import AttackConfig, run_experiment
 
 N = 12
 FAST = {"features": "orb", "max_frames": N, "progress": False}
@@ -113,9 +113,9 @@ def test_spatial_attack_leaves_pixels_outside_boxes_untouched(shared, xyz_head, 
 
 
 def test_interrupted_run_leaves_no_outputs(xyz_head, tmp_path, monkeypatch):
-    import advslam.slam.pipeline as pipeline
+    import advslam.slam.system as system
 
-    real = pipeline.Slam.process
+    real = system.Slam.process
     calls = {"n": 0}
 
     def crash(self, frame, extracted=None):
@@ -124,12 +124,12 @@ def test_interrupted_run_leaves_no_outputs(xyz_head, tmp_path, monkeypatch):
             raise KeyboardInterrupt
         return real(self, frame, extracted)
 
-    monkeypatch.setattr(pipeline.Slam, "process", crash)
+    monkeypatch.setattr(system.Slam, "process", crash)
     out = tmp_path / "run"
     with pytest.raises(KeyboardInterrupt):
         run_experiment(xyz_head, AttackConfig(method="noise", eps=0.05), out, **FAST)
     assert not out.exists()
-    monkeypatch.setattr(pipeline.Slam, "process", real)
+    monkeypatch.setattr(system.Slam, "process", real)
     res = run_experiment(xyz_head, AttackConfig(method="noise", eps=0.05), out, **FAST)
     assert not res.cached and json.loads((out / "run.json").read_text())["label"] == res.run["label"]
 
@@ -245,8 +245,8 @@ def test_changed_frames_are_not_served_from_the_run_cache(xyz_head, tmp_path):
 
 
 def test_a_replaced_model_file_is_a_different_run(tmp_path, xyz_head):
-    from advslam.experiment import run_params
-    from advslam.provenance import sha256_json
+    from advslam.study.experiment import run_params
+    from advslam.core.provenance import sha256_json
 
     model = tmp_path / "m.tflite"
     model.write_bytes(b"one")
@@ -269,7 +269,7 @@ def test_random_frames_control_attacks_as_many_frames_as_the_time_schedule(xyz_h
 
 
 def test_every_model_file_of_a_nested_spec_is_in_the_run_key(tmp_path):
-    from advslam.runkey import spec_sha256
+    from advslam.core.runkey import spec_sha256
 
     a, b = tmp_path / "a.tflite", tmp_path / "b.tflite"
     a.write_bytes(b"a")

@@ -8,8 +8,11 @@ import pytest
 
 from advslam.errors import SlamError
 from advslam.slam.geometry import project
-from advslam.slam.pipeline import Slam, SlamConfig
-from advslam.slam.tracking import CHI2_STEREO, descriptor_distance
+from advslam.slam.config import SlamConfig
+from advslam.slam.local_mapping import LocalMapping
+from advslam.slam.system import Slam
+from advslam.slam.pose_optimization import CHI2_STEREO
+from advslam.slam.search import descriptor_distance
 
 
 def _run(xyz_head, monkeypatch, **overrides):
@@ -19,7 +22,7 @@ def _run(xyz_head, monkeypatch, **overrides):
     seq = TumSequence(xyz_head, max_frames=60)
     slam = Slam(seq.camera, SlamConfig(features="orb", profile="orbslam2", **overrides))
     fusions = []
-    fuse_into, fuse_neighbours = Slam._fuse_into, Slam._fuse_neighbours
+    fuse_into, fuse_neighbours = LocalMapping.fuse_into, LocalMapping.fuse_neighbours
     inside = []  # set while a keyframe's landmarks go to its neighbours
 
     def checked_fuse_into(self, target, ids, P, D, S, max_distance):
@@ -61,8 +64,8 @@ def _run(xyz_head, monkeypatch, **overrides):
         fusions.append(n)
         return n
 
-    monkeypatch.setattr(Slam, "_fuse_into", checked_fuse_into)
-    monkeypatch.setattr(Slam, "_fuse_neighbours", spy)
+    monkeypatch.setattr(LocalMapping, "fuse_into", checked_fuse_into)
+    monkeypatch.setattr(LocalMapping, "fuse_neighbours", spy)
     for f in seq:
         slam.process(f)
     return slam, slam.result(), fusions

@@ -11,7 +11,9 @@ import pytest
 
 from advslam.slam.features import Features
 from advslam.slam.map import Keyframe, Map
-from advslam.slam.pipeline import Slam, SlamConfig
+from advslam.slam.config import SlamConfig
+from advslam.slam.local_mapping import LocalMapping
+from advslam.slam.system import Slam
 
 
 def _keyframe(kid: int, n: int, z: float = 1.0) -> Keyframe:
@@ -94,16 +96,16 @@ def test_a_run_that_culls_keeps_every_frame_pose_and_the_protected_keyframes(xyz
     config = SlamConfig(features="orb", profile="orbslam2", use_loop_closure=True, cull_keyframes=True)
     slam = Slam(seq.camera, config, loop=spy)
     moved = []
-    cull = Slam._cull_keyframes
+    cull = LocalMapping.cull_keyframes
 
     def checked(self, kf):
-        before = [self.world_pose(r) for r in self.records]
+        before = [self.tracking.world_pose(r) for r in self.system.records]
         n = cull(self, kf)
-        after = [self.world_pose(r) for r in self.records]
+        after = [self.tracking.world_pose(r) for r in self.system.records]
         moved.append(max((np.abs(a - b).max() for a, b in zip(before, after)), default=0.0))
         return n
 
-    monkeypatch.setattr(Slam, "_cull_keyframes", checked)
+    monkeypatch.setattr(LocalMapping, "cull_keyframes", checked)
     for f in seq:
         slam.process(f)
     res = slam.result()

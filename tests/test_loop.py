@@ -22,7 +22,8 @@ from scipy.spatial.transform import Rotation
 from advslam.errors import SlamError
 from advslam.slam.features import FEATURES, make_extractor
 from advslam.slam.geometry import backproject, pose_delta, sample_depth, transform, undistort_points
-from advslam.slam.loop import LoopCloser, apply_correction, ransac_rigid
+from advslam.slam.geometry import ransac_rigid
+from advslam.slam.loop import LoopCloser, apply_correction
 from advslam.slam.map import Keyframe, Map
 from advslam.slam.matching import match_descriptors
 from advslam.slam.posegraph import build_pose_graph, global_bundle_adjustment, solve_pose_graph
@@ -364,7 +365,7 @@ def test_the_full_profile_closes_loops_on_real_frames_and_they_lower_the_error(s
     equals +local_map). The mechanism on real frames is what is tested here; the synthetic loops below test
     it under a global shutter."""
     from advslam.data.tum import TumSequence
-    from advslam.slam.pipeline import SlamConfig
+    from advslam.slam.config import SlamConfig
     from advslam.slam.run import run_slam
 
     seq = TumSequence(shared("data/tum/rgbd_dataset_freiburg1_rpy_head200"), max_frames=130)
@@ -427,7 +428,7 @@ def _spin_sequence(deg_per_frame: float = 2.5, total_deg: float = 410.0):
 @pytest.mark.slow
 def test_a_sequence_that_returns_to_its_start_closes_the_loop_and_lowers_the_error(tmp_path):
     from advslam.eval.metrics import write_tum
-    from advslam.slam.pipeline import SlamConfig
+    from advslam.slam.config import SlamConfig
     from advslam.slam.run import run_slam
 
     frames, camera = _spin_sequence()

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from advslam.batch import load_config, run_batch
-from advslam.report import write_report
+from advslam.batch.runner import load_config, run_batch
+from advslam.report.build import write_report
 
 sys.path.insert(0, str(Path(__file__).parent))
 from goldens import assert_matches, record  # noqa: E402
@@ -31,7 +31,7 @@ def _fresh_cache(path: Path):
     follows the order torch's threads sum in, and a few flipped pixels move the SLAM run (measured: the FGSM
     run's ATE is 0.00294 m on one thread, 0.00228 m on two), so the guard pins the thread count rather than
     inherit whatever earlier tests left in the environment; bank entries of other tests are not reused."""
-    from advslam.batch import THREAD_ENV
+    from advslam.batch.runner import THREAD_ENV
 
     with pytest.MonkeyPatch.context() as mp:
         for k, v in {"ADVSLAM_CACHE": str(path), **{k: "1" for k in THREAD_ENV}}.items():
@@ -158,7 +158,7 @@ def test_nbval_on_executed_notebooks(executed) -> None:
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]
 
 
-def test_notebooks_read_as_sections_and_close_with_what_the_run_shows(executed) -> None:
+def test_notebooks_read_as_sections_close_with_what_the_run_shows_then_provenance(executed) -> None:
     import nbformat
 
     for name, entry in executed["jobs"].items():
@@ -168,7 +168,15 @@ def test_notebooks_read_as_sections_and_close_with_what_the_run_shows(executed) 
         assert not any("Open3D" in t or "WebVisualizer" in t for t in texts), f"{name}: third-party chatter"
         intro = nb.cells[0].source
         assert nb.cells[0].cell_type == "markdown" and "**What is measured.**" in intro, name
-        last = nb.cells[-1]
+        # provenance in one collapsed cell at the end; the body's tables without its columns
+        prov = nb.cells[-1]
+        assert "provenance" in prov.metadata.get("tags", []), f"{name}: no provenance cell at the end"
+        assert prov.metadata.get("jupyter", {}).get("source_hidden"), f"{name}: provenance cell not collapsed"
+        assert "code_version" in "".join(o.get("data", {}).get("text/html", "") for o in prov.get("outputs", []))
+        body = "".join(o.get("data", {}).get("text/html", "") for cell in nb.cells[:-1] if cell.cell_type == "code"
+                       for o in cell.get("outputs", []))
+        assert "code_version" not in body and "git_sha" not in body, f"{name}: provenance columns in the body"
+        last = nb.cells[-2]
         shown = "".join(o.get("data", {}).get("text/markdown", "") for o in last.get("outputs", []))
         assert shown.startswith("**What this run shows.**"), f"{name}: no closing statement"
         conclusion = entry["scraps"]["conclusion"]
@@ -176,8 +184,8 @@ def test_notebooks_read_as_sections_and_close_with_what_the_run_shows(executed) 
 
 
 def test_every_notebook_glues_the_provenance_report_check_reads(executed) -> None:
-    from advslam.report import load_results
-    from advslam.report_check import check_provenance
+    from advslam.report.build import load_results
+    from advslam.report.check import check_provenance
 
     check = check_provenance(load_results(executed["out"] / "results.json"))
     # One code version behind every job and run; a dirty tree (tests run on uncommitted code) is the only

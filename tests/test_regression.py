@@ -47,7 +47,7 @@ def test_slam_on_the_head_is_bit_identical_to_the_recorded_run(shared, tmp_path)
 if __name__ == "__main__" and "--write" in sys.argv:
     import tempfile
 
-    from advslam.paths import shared_dir
+    from advslam.core.paths import shared_dir
 
     with tempfile.TemporaryDirectory() as tmp:
         metrics, traj_sha = _run(lambda rel: shared_dir() / rel, Path(tmp) / "run")

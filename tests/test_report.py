@@ -11,7 +11,7 @@ import pytest
 
 from advslam.cli import main
 from advslam.errors import DataError
-from advslam.report import load_results
+from advslam.report.build import load_results
 
 GOOD_JOB = {"notebook": "02_all_frames", "parameters": {"sequence": "synthetic"}, "scraps": {"all_frames": [
     {"sequence": "synthetic", "method": "none", "eps": 0.0, "ate_mean_origin_m": 0.01, "untracked_pct": 0.0},
@@ -147,8 +147,8 @@ def _grid(attack_ate: float, noise_ates: list[float]) -> dict:
 
 
 def test_one_attacked_run_is_beyond_noise_only_outside_the_controls_prediction_interval() -> None:
-    from advslam import findings
-    from advslam.stats import bootstrap_mean, prediction_interval
+    from advslam.report import findings
+    from advslam.report.stats import bootstrap_mean, prediction_interval
 
     control = [0.010, 0.012, 0.011, 0.013]
     pi, ci = prediction_interval(control), bootstrap_mean(control)
@@ -163,7 +163,7 @@ def test_one_attacked_run_is_beyond_noise_only_outside_the_controls_prediction_i
 
 
 def test_an_attack_over_seeds_is_beyond_noise_when_the_difference_of_means_excludes_zero() -> None:
-    from advslam import findings
+    from advslam.report import findings
 
     control = [0.010, 0.012, 0.011, 0.013, 0.012]
     said, diff = findings.verdict([0.020, 0.021, 0.022, 0.019, 0.020], control)
@@ -175,7 +175,7 @@ def test_an_attack_over_seeds_is_beyond_noise_when_the_difference_of_means_exclu
 def test_with_no_effect_about_one_verdict_in_twenty_says_beyond_or_below() -> None:
     """Both halves of the rule, simulated with no effect: one run against five control seeds (prediction
     interval) and three or five attacked seeds against five (Welch's CI of the difference)."""
-    from advslam import findings
+    from advslam.report import findings
 
     rng = np.random.default_rng(1)
     for n_attack in (1, 3, 5):
@@ -185,7 +185,7 @@ def test_with_no_effect_about_one_verdict_in_twenty_says_beyond_or_below() -> No
 
 
 def test_the_prediction_interval_covers_a_new_run_95_percent_of_the_time() -> None:
-    from advslam.stats import prediction_interval
+    from advslam.report.stats import prediction_interval
 
     rng = np.random.default_rng(0)
     hits = 0
@@ -197,8 +197,8 @@ def test_the_prediction_interval_covers_a_new_run_95_percent_of_the_time() -> No
 
 
 def test_a_finding_states_the_scraps_numbers_the_controls_ci_and_the_notebook() -> None:
-    from advslam import findings
-    from advslam.stats import bootstrap_mean, prediction_interval
+    from advslam.report import findings
+    from advslam.report.stats import bootstrap_mean, prediction_interval
 
     noise = [0.010, 0.012, 0.011]
     found = list(findings.findings(_grid(0.05, noise)))
@@ -228,7 +228,7 @@ def test_readme_has_findings_paper_vs_project_and_limitations(tmp_path: Path) ->
 def test_reference_cells_are_numbers_or_null_and_a_filled_cell_is_shown(tmp_path: Path) -> None:
     import yaml
 
-    from advslam import paper
+    from advslam.report import paper
 
     ref = paper.load_reference()
     cells = [v for t in ref["tables"].values() for k, rows in t.items() if k not in ("title", "unit")
@@ -283,7 +283,7 @@ def test_readme_states_the_batch_wall_time_and_where_the_time_went(tmp_path: Pat
 def test_clean_spread_table_gives_mean_ci_and_cv_per_sequence() -> None:
     import pandas as pd
 
-    from advslam.report import spread_table
+    from advslam.report.build import spread_table
 
     ates = [0.010, 0.012, 0.011, 0.013, 0.009]
     df = pd.DataFrame({"sequence": "fr1_xyz", "ate_mean_origin_m": ates, "ate_rmse_se3_m": ates,
@@ -297,7 +297,7 @@ def test_clean_spread_table_gives_mean_ci_and_cv_per_sequence() -> None:
 
 
 def test_an_adaptive_schedule_is_also_set_against_its_schedule_control() -> None:
-    from advslam import findings
+    from advslam.report import findings
 
     def row(run, method, schedule, ate, seed=0):
         return {"sequence": "fr1_xyz", "run": run, "method": method, "eps": 0.1, "seed": seed, "schedule": schedule,
@@ -313,7 +313,7 @@ def test_an_adaptive_schedule_is_also_set_against_its_schedule_control() -> None
 
 
 def test_findings_state_their_calibration_larger_against_smaller_and_the_random_weights_control() -> None:
-    from advslam import findings
+    from advslam.report import findings
 
     def row(run, method, sur, ate, seed=0, eps=0.1):
         return {"sequence": "s", "run": run, "method": method, "eps": eps, "seed": seed, "surrogate": sur,
@@ -330,7 +330,7 @@ def test_findings_state_their_calibration_larger_against_smaller_and_the_random_
 
 
 def test_time_adaptive_example_compares_all_frames_only_on_the_same_frames() -> None:
-    from advslam.paper import headline_lines, load_reference
+    from advslam.report.paper import headline_lines, load_reference
 
     def job(nb, scrap, schedule, frames, ate):
         rows = [{"sequence": "fr1_xyz", "run": "a", "method": "fgsm", "eps": 0.1, "seed": 0, "surrogate": "tflite:m",

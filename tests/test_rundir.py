@@ -8,7 +8,7 @@ import os
 import pytest
 
 from advslam.errors import ConfigError
-from advslam.rundir import check_output_dir, staged
+from advslam.core.rundir import check_output_dir, staged
 
 OUTPUTS = ("metrics.json", "frames.csv")
 
@@ -62,7 +62,7 @@ def test_a_previous_run_is_replaced_whole_and_a_failed_run_leaves_it(tmp_path):
 
 
 def test_slam_cli_rerun_that_fails_keeps_the_previous_outputs(xyz_head, tmp_path, monkeypatch, capsys):
-    import advslam.slam.pipeline as pipeline
+    import advslam.slam.system as system
     from advslam.cli import main
 
     out = tmp_path / "slam"
@@ -71,9 +71,9 @@ def test_slam_cli_rerun_that_fails_keeps_the_previous_outputs(xyz_head, tmp_path
     before = {p.name: p.read_bytes() for p in out.iterdir()}
 
     def crash(self, frame, extracted=None):
-        raise pipeline.SlamError("injected failure")
+        raise system.SlamError("injected failure")
 
-    monkeypatch.setattr(pipeline.Slam, "process", crash)
+    monkeypatch.setattr(system.Slam, "process", crash)
     assert main(argv) == 2
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
 

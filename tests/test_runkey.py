@@ -5,7 +5,7 @@ from __future__ import annotations
 import textwrap
 from pathlib import Path
 
-from advslam.runkey import code_version, sources_version
+from advslam.core.runkey import code_version, sources_version
 
 MODULE = '''\
 """A module that computes a result."""

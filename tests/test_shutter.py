@@ -88,7 +88,8 @@ def test_the_tracker_rectifies_keypoints_once_it_has_a_rate(xyz_head):
     the camera turns, have them moved by at most a few pixels on the slow fr1_xyz head; with a global
     shutter every keyframe keeps them as recorded."""
     from advslam.data.tum import TumSequence
-    from advslam.slam.pipeline import Slam, SlamConfig
+    from advslam.slam.config import SlamConfig
+    from advslam.slam.system import Slam
 
     frames = list(TumSequence(xyz_head, max_frames=30))
     for camera in (FR1, dataclasses.replace(FR1, readout_s=0.0)):

@@ -15,7 +15,8 @@ import pytest
 from advslam.errors import SlamError
 from advslam.slam.features import make_extractor
 from advslam.slam.matching import match_descriptors
-from advslam.slam.pipeline import Slam, SlamConfig
+from advslam.slam.config import SlamConfig
+from advslam.slam.system import Slam
 from advslam.slam.run import CSV_COLUMNS, run_slam
 
 
@@ -139,7 +140,7 @@ def test_a_bad_frame_ahead_raises_its_own_error(head):
 _RUN_TO_NPY = """
 import sys, numpy as np
 from advslam.data.tum import TumSequence
-from advslam.slam.pipeline import SlamConfig
+from advslam.slam.config import SlamConfig
 from advslam.slam.run import run_slam
 seq = TumSequence(sys.argv[1], max_frames=60)
 np.save(sys.argv[2], run_slam(list(seq), seq.camera, SlamConfig(features="orb"), progress=False).poses)

@@ -10,10 +10,12 @@ from scipy.spatial.transform import Rotation
 from advslam.data.synth import SYNTH_CAMERA as CAM
 from advslam.errors import SlamError
 from advslam.slam.geometry import pose_delta, project
-from advslam.slam.pipeline import Slam, SlamConfig
+from advslam.slam.config import SlamConfig
+from advslam.slam.system import Slam
 from advslam.slam.profiles import ABLATION, PROFILES, SWITCHES
 from advslam.slam.run import run_slam
-from advslam.slam.tracking import KeypointIndex, optimize_pose, search_by_projection
+from advslam.slam.pose_optimization import optimize_pose
+from advslam.slam.search import KeypointIndex, search_by_projection
 
 
 def _scene(n=400, seed=0):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from advslam.errors import ConfigError
-from advslam.stats import advantage, bisect_eps, bootstrap_mean, paired_difference
+from advslam.report.stats import advantage, bisect_eps, bootstrap_mean, paired_difference
 
 
 def test_bootstrap_ci_covers_the_true_mean_about_95_percent_of_the_time():

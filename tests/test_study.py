@@ -1,4 +1,4 @@
-"""The notebooks' API (advslam.study) and the figure module's backend choice, without running SLAM."""
+"""The notebooks' API (advslam.study.notebook) and the figure module's backend choice, without running SLAM."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from advslam import study
+from advslam.study import notebook as study
 from advslam.errors import ConfigError, DataError
 
 
@@ -41,7 +41,7 @@ def test_repeatability_counts_clean_keypoints_found_again() -> None:
     assert study.repeatability(kp, np.empty((0, 2))) == 0.0
 
 
-def test_glue_runs_glues_the_lead_then_the_standard_columns(monkeypatch) -> None:
+def test_glue_runs_glues_the_lead_then_the_standard_columns_and_shows_a_readers_view(monkeypatch) -> None:
     import scrapbook
 
     glued = {}
@@ -50,12 +50,14 @@ def test_glue_runs_glues_the_lead_then_the_standard_columns(monkeypatch) -> None
     df = pd.DataFrame([{c: i for i, c in enumerate(cols + ["out_dir"])}])
     df.loc[0, "ate_rmse_se3_m"] = float("nan")
     shown = study.glue_runs("depth", df, lead=("sequence", "modality"))
-    assert list(shown.columns) == cols
+    # the scrap keeps every column (the report's provenance check reads code_version and git_sha) ...
     assert list(glued["depth"][0]) == cols and glued["depth"][0]["ate_rmse_se3_m"] is None
+    # ... the notebook's body shows what a reader needs: no provenance, no column empty on every row
+    assert list(shown.columns) == [c for c in cols if c not in ("code_version", "git_sha", "ate_rmse_se3_m")]
 
 
 def test_run_grid_takes_only_summary_keys_the_experiment_writes() -> None:
-    from advslam.experiment import summarize
+    from advslam.study.experiment import summarize
 
     keys = ("linf", "l2", "psnr_db", "grey_rel_eps", "channel_sign_agreement", "depth_linf_m", "depth_mean_abs_m",
             "depth_budget_m", "depth_linf_sigma")
@@ -80,7 +82,7 @@ def test_setup_resolves_the_sequence_and_the_surrogate(tmp_path: Path) -> None:
 
 
 def test_auto_detector_is_the_oracle_on_synthetic_else_the_shared_yolo(monkeypatch) -> None:
-    import advslam.paths
+    import advslam.core.paths
     from advslam.detect.download import offline_alternative
 
     assert study.resolve_detector("auto", "synthetic") == "oracle"
@@ -88,13 +90,13 @@ def test_auto_detector_is_the_oracle_on_synthetic_else_the_shared_yolo(monkeypat
     monkeypatch.setenv("ADVSLAM_SHARED", "/assets")
     assert study.resolve_detector("auto", "fr1_desk") == offline_alternative()
     assert offline_alternative().startswith("darknet:/assets/models/detect/yolo-fastest")
-    monkeypatch.setattr(advslam.paths, "shared_dir", lambda: None)
+    monkeypatch.setattr(advslam.core.paths, "shared_dir", lambda: None)
     with pytest.raises(DataError, match="ADVSLAM_SHARED"):
         study.resolve_detector("auto", "fr1_desk")
 
 
 def _backend(env: dict, pre: str = "") -> str:
-    code = f"{pre}import advslam.figures, matplotlib; print(matplotlib.get_backend())"
+    code = f"{pre}import advslam.report.figures, matplotlib; print(matplotlib.get_backend())"
     return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                           check=True).stdout.strip()
 
@@ -108,7 +110,7 @@ def test_figures_leave_a_kernels_inline_backend_alone() -> None:
 
 
 def test_modality_figure_has_one_bar_per_channel_and_method() -> None:
-    from advslam.figures import modality_figure
+    from advslam.report.figures import modality_figure
 
     df = pd.DataFrame({"method": ["none"] + ["fgsm", "noise", "noise"] * 2,
                        "modality": ["rgb"] + ["rgb"] * 3 + ["depth"] * 3,
@@ -145,7 +147,7 @@ def _fake_run(root: Path, states: list[str], works: list[int], keyframes: tuple[
 
 
 def test_trajectory_figure_draws_untracked_stretches_as_gaps(tmp_path: Path) -> None:
-    from advslam.figures import trajectory_figure
+    from advslam.report.figures import trajectory_figure
 
     states = ["TRACKED"] * 4 + ["LOST"] * 3 + ["TRACKED"] * 5
     run = _fake_run(tmp_path / "run", states, [0] + [100] * 11, (0, 2))
@@ -157,7 +159,7 @@ def test_trajectory_figure_draws_untracked_stretches_as_gaps(tmp_path: Path) -> 
 
 
 def test_fig5_moving_average_is_the_schedules_and_attacked_frames_are_shaded(tmp_path: Path) -> None:
-    from advslam.figures import moving_average, time_adaptive_figure
+    from advslam.report.figures import moving_average, time_adaptive_figure
 
     works = [0, 300, 400, 450, 500, 520, 480, 530, 470, 600, 400, 610]
     run = _fake_run(tmp_path / "run", ["TRACKED"] * 12, works, (0, 3))
@@ -175,7 +177,7 @@ def test_fig5_moving_average_is_the_schedules_and_attacked_frames_are_shaded(tmp
 
 
 def test_stage_timeline_stacks_every_stage_over_the_clean_total(tmp_path: Path) -> None:
-    from advslam.figures import STAGES, stage_timeline_figure
+    from advslam.report.figures import STAGES, stage_timeline_figure
 
     run = _fake_run(tmp_path / "run", ["TRACKED"] * 6, [0, 10, 20, 30, 40, 50], (0, 2))
     fig = stage_timeline_figure({"fgsm all": run, "fgsm time": run}, run)

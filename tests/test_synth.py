@@ -178,7 +178,7 @@ def test_motion_statistics_match_tum_published(shared):
 def test_reuse_replace_and_atomicity(tmp_path, tmp_path_factory, monkeypatch):
     monkeypatch.setenv("ADVSLAM_CACHE", str(tmp_path_factory.mktemp("cache")))  # a cold cache, whatever CI kept
     out = synth.ensure_synthetic(frames=1, seed=5)
-    from advslam.paths import cache_dir
+    from advslam.core.paths import cache_dir
 
     assert out == cache_dir() / "synth" / "n1_s5"
     before = _files(out)

@@ -89,7 +89,7 @@ def test_naive_full_frame_is_caught(shared, xyz_head):
 
 
 def test_weights_id_is_file_sha256(shared):
-    from advslam.provenance import sha256_file
+    from advslam.core.provenance import sha256_file
 
     path = shared(MODELS["v1"])
     a, b = tflite_classifier(path, "native"), tflite_classifier(path, "resize")
@@ -158,7 +158,7 @@ def test_flipped_bytes_give_one_attack_error_naming_the_file(shared, tmp_path, w
 
 def test_known_models_table_pins_the_shared_files(shared):
     from advslam.attacks.imagenet_models import IMAGENET_MODELS
-    from advslam.provenance import sha256_file
+    from advslam.core.provenance import sha256_file
 
     assert {m.relpath for m in IMAGENET_MODELS.values()} == set(MODELS.values())
     for model in IMAGENET_MODELS.values():

@@ -14,7 +14,7 @@ from advslam.attacks.pgd import PGD
 from advslam.attacks.surrogates import load_surrogate
 from advslam.data.tum import TumSequence
 from advslam.errors import AttackError
-from advslam.experiment import run_experiment
+from advslam.study.experiment import run_experiment
 
 V2, V1 = "tflite:mobilenet_v2_1.0_224_quant", "tflite:mobilenet_v1_0.75_192_quant"
 

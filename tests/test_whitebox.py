@@ -18,7 +18,7 @@ from advslam.attacks.surrogates import load_surrogate
 from advslam.data.tum import TumSequence
 from advslam.slam.features import make_extractor
 from advslam.slam.matching import match_descriptors
-from advslam.slam.pipeline import SlamConfig
+from advslam.slam.config import SlamConfig
 
 EPS, STEPS = 0.03, 10
 

@@ -1,4 +1,4 @@
-"""White box vs transfer (:mod:`advslam.whitebox`): the summary pairs every attack with the luma-matched control
+"""White box vs transfer (:mod:`advslam.study.whitebox`): the summary pairs every attack with the luma-matched control
 of the same seed; bad inputs fail with one ConfigError before any run; a real tiny comparison on the synthetic
 sequence runs every (attack, seed), the white box lowers the median inliers below the clean run's, and a second
 call reads every run back (no new gradient, nothing rerun)."""
@@ -9,9 +9,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from advslam import whitebox
+from advslam.study import whitebox
 from advslam.errors import ConfigError
-from advslam.stats import bootstrap_mean
+from advslam.report.stats import bootstrap_mean
 
 
 def _table(inliers: dict[str, list[float]], kinds: dict[str, str]) -> pd.DataFrame:

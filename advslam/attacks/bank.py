@@ -39,8 +39,8 @@ from advslam.attacks.noise import frame_noise
 from advslam.attacks.registry import get_method, make_attack
 from advslam.attacks.seeds import frame_seed, target_label
 from advslam.errors import AttackError
-from advslam.paths import cache_dir
-from advslam.provenance import sha256_json, umask_mode
+from advslam.core.paths import cache_dir
+from advslam.core.provenance import sha256_json, umask_mode
 
 logger = logging.getLogger(__name__)
 

@@ -13,7 +13,7 @@ from advslam.attacks import STUDY_EPS
 from advslam.attacks import RESOLUTIONS
 from advslam.attacks.registry import GRADIENT_METHODS
 from advslam.attacks.surrogates import SURROGATE_HELP
-from advslam.cliargs import add_frame_range, non_negative, positive
+from advslam.core.cliargs import add_frame_range, non_negative, positive
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -15,7 +15,7 @@ from torch import nn
 
 from advslam.attacks.surrogate_base import Surrogate
 from advslam.errors import AttackError
-from advslam.provenance import sha256_json
+from advslam.core.provenance import sha256_json
 
 
 class EnsembleSurrogate(Surrogate):

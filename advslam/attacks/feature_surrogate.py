@@ -25,7 +25,7 @@ from torch import nn
 
 from advslam.attacks.surrogate_base import Surrogate
 from advslam.errors import AttackError
-from advslam.provenance import sha256_file, sha256_json
+from advslam.core.provenance import sha256_file, sha256_json
 
 logger = logging.getLogger(__name__)
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from advslam.paths import shared_dir
+from advslam.core.paths import shared_dir
 
 _CORAL = "https://github.com/google-coral/test_data/raw/master/"
 
@@ -58,6 +58,6 @@ def model_file(name: str) -> Path:
     if root is not None and (root / model.relpath).is_file():
         return root / model.relpath
     from advslam.data.download import fetch
-    from advslam.paths import cache_dir
+    from advslam.core.paths import cache_dir
 
     return fetch(model.url, cache_dir() / "models" / Path(model.relpath).name, model.sha256)

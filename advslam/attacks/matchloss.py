@@ -30,7 +30,7 @@ import torch
 
 from advslam.attacks.feature_surrogate import FeatureSurrogate
 from advslam.errors import AttackError
-from advslam.provenance import sha256_json
+from advslam.core.provenance import sha256_json
 
 
 def content_seed(x: torch.Tensor) -> int:

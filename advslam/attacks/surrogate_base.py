@@ -21,7 +21,7 @@ from torch import nn
 
 from advslam.attacks import RESOLUTIONS  # noqa: F401  (its torch-free home, so the CLI can offer it)
 from advslam.errors import AttackError
-from advslam.provenance import sha256_json
+from advslam.core.provenance import sha256_json
 
 
 def check_resolution(resolution: str) -> str:

@@ -33,7 +33,7 @@ from torch import nn
 
 from advslam.attacks.surrogate_base import Classifier, check_resolution
 from advslam.errors import AttackError
-from advslam.provenance import sha256_file
+from advslam.core.provenance import sha256_file
 
 logger = logging.getLogger(__name__)
 

@@ -17,7 +17,7 @@ import torch
 from advslam.attacks.imagenet_models import DEFAULT_MODEL, IMAGENET_MODELS
 from advslam.attacks.surrogate_base import Classifier
 from advslam.errors import AttackError
-from advslam.provenance import sha256_file
+from advslam.core.provenance import sha256_file
 
 OFFLINE_HINT = (f"offline alternatives: 'tflite:<shared>/{IMAGENET_MODELS[DEFAULT_MODEL].relpath}' "
                 "(a real pretrained MobileNetV2), 'random:<timm arch>', 'feature:xfeat|aliked|disk', or "

@@ -31,7 +31,7 @@ from pathlib import Path
 from tqdm.auto import tqdm
 
 from advslam.errors import DownloadError
-from advslam.provenance import sha256_file
+from advslam.core.provenance import sha256_file
 
 logger = logging.getLogger(__name__)
 

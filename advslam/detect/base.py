@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 
 from advslam.errors import DetectError
-from advslam.paths import cache_dir
-from advslam.provenance import atomic_write_json, sha256_json
+from advslam.core.paths import cache_dir
+from advslam.core.provenance import atomic_write_json, sha256_json
 
 logger = logging.getLogger(__name__)
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from advslam.cliargs import positive
+from advslam.core.cliargs import positive
 from advslam.detect.loader import DETECTOR_HELP
 
 
@@ -37,7 +37,7 @@ def _detect(args: argparse.Namespace) -> int:
     from advslam.detect.loader import load_detector
     from advslam.detect.stats import detection_stats
     from advslam.errors import ConfigError
-    from advslam.provenance import atomic_write_json, provenance, sequence_checksum
+    from advslam.core.provenance import atomic_write_json, provenance, sequence_checksum
 
     seq = TumSequence(args.seq_dir, max_frames=args.max_frames)
     det = load_detector(args.detector, conf_threshold=args.conf, nms_threshold=args.nms)

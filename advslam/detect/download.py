@@ -7,7 +7,7 @@ from pathlib import Path
 
 from advslam.data.download import fetch
 from advslam.errors import DetectError, DownloadError
-from advslam.paths import shared_dir
+from advslam.core.paths import shared_dir
 
 logger = logging.getLogger(__name__)
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from advslam.detect.base import Detection, Detector, check_rgb, clip_box
 from advslam.errors import DetectError
-from advslam.provenance import sha256_file
+from advslam.core.provenance import sha256_file
 
 logger = logging.getLogger(__name__)
 

@@ -4,31 +4,47 @@ from __future__ import annotations
 
 import argparse
 
-from advslam.cliargs import add_frame_range, positive
-from advslam.jsonio import dumps
+from advslam.core.cliargs import add_frame_range, positive
+from advslam.core.jsonio import dumps
 from advslam.slam.features import FEATURES
 from advslam.slam.profiles import PROFILES
+
+
+def add_system_args(p: argparse.ArgumentParser) -> None:
+    """The options that select the attacked system, one group for ``slam``, ``baseline`` and ``attack``."""
+    g = p.add_argument_group("the attacked system")
+    g.add_argument("--features", default="xfeat", choices=FEATURES, help="SLAM front end (default %(default)s)")
+    g.add_argument("--profile", default="full", choices=list(PROFILES),
+                   help="back end: full (local map + dense refinement + BA), orbslam2 (features only: the study's "
+                        "GCN-SLAM class), vo (frame-to-keyframe, no relocalisation) (default %(default)s)")
+    g.add_argument("--global-shutter", action="store_true",
+                   help="take frames as recorded, without rectifying a rolling shutter (the camera's readout_s; "
+                        "SlamConfig.rolling_shutter=False)")
+
+
+def system_overrides(args: argparse.Namespace) -> dict:
+    """:class:`~advslam.slam.config.SlamConfig` fields the system options set away from their defaults (the
+    front end aside): a run with the defaults keeps the run key it had before the options existed."""
+    out = {}
+    if args.profile != "full":
+        out["profile"] = args.profile
+    if args.global_shutter:
+        out["rolling_shutter"] = False
+    return out
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("slam", help="run RGB-D SLAM on a TUM sequence; writes frames.csv, trajectory.txt, "
                                     "metrics.json")
     p.add_argument("seq_dir", help="TUM RGB-D sequence directory")
-    p.add_argument("--features", default="xfeat", choices=FEATURES, help="front end (default %(default)s)")
     p.add_argument("--out", required=True, help="output directory")
+    add_system_args(p)
     add_frame_range(p)
     p.add_argument("--top-k", type=positive, default=1000, help="keypoints per frame")
     p.add_argument("--threshold", type=float, default=None, help="detection threshold (front-end default)")
-    p.add_argument("--profile", default="full", choices=list(PROFILES),
-                   help="back end: full (local map + dense refinement + BA), orbslam2 (features only), "
-                        "vo (frame-to-keyframe, no relocalisation); the --no-* switches override it "
-                        "(default %(default)s)")
-    p.add_argument("--no-pnp", action="store_true", help="ablation: dense odometry only")
-    p.add_argument("--no-odometry", action="store_true", help="ablation: PnP only")
-    p.add_argument("--no-ba", action="store_true", help="ablation: no bundle adjustment")
-    p.add_argument("--global-shutter", action="store_true",
-                   help="take frames as recorded, without rectifying a rolling shutter (the camera's readout_s; "
-                        "SlamConfig.rolling_shutter=False)")
+    p.add_argument("--no-pnp", action="store_true", help="ablation: dense odometry only (overrides --profile)")
+    p.add_argument("--no-odometry", action="store_true", help="ablation: PnP only (overrides --profile)")
+    p.add_argument("--no-ba", action="store_true", help="ablation: no bundle adjustment (overrides --profile)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--live", action="store_true",
                    help="faster, not bit-reproducible: the dense odometry on every core (deterministic=False)")
@@ -38,8 +54,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _slam(args: argparse.Namespace) -> int:
     from advslam.data.tum import TumSequence
-    from advslam.rundir import check_output_dir, staged
-    from advslam.slam.pipeline import SlamConfig
+    from advslam.core.rundir import check_output_dir, staged
+    from advslam.slam.config import SlamConfig
     from advslam.slam.run import SLAM_OUTPUTS, run_slam
 
     check_output_dir(args.out, SLAM_OUTPUTS)
@@ -52,9 +68,8 @@ def _slam(args: argparse.Namespace) -> int:
         kw["use_odometry"] = False
     if args.no_ba:
         kw["use_ba"] = False
-    config = SlamConfig(features=args.features, profile=args.profile, top_k=args.top_k, threshold=args.threshold,
-                        use_pnp=not args.no_pnp, seed=args.seed, deterministic=not args.live,
-                        rolling_shutter=not args.global_shutter, **kw)
+    config = SlamConfig(features=args.features, top_k=args.top_k, threshold=args.threshold, use_pnp=not args.no_pnp,
+                        seed=args.seed, deterministic=not args.live, **system_overrides(args), **kw)
     # Staged: a failed rerun leaves the previous run whole, never a new frames.csv beside an old trajectory.
     with staged(args.out, SLAM_OUTPUTS) as tmp:
         # The front end runs a frame ahead: nothing here reacts to a record, and the result is the same.

@@ -1,4 +1,5 @@
-"""Camera geometry for the tracker: undistortion, back-projection with depth, PnP-RANSAC, pose helpers.
+"""Camera geometry for the tracker: undistortion, back-projection with depth, PnP-RANSAC, pose helpers, and the
+3D-3D rigid fit (Kabsch, 3-point RANSAC) of loop verification.
 
 Poses are 4x4 camera-to-world matrices (``T_wc``) throughout, like TUM groundtruth.
 """
@@ -119,3 +120,46 @@ def solve_pnp(camera: Camera, pts_w: np.ndarray, uv_undist: np.ndarray, reproj_p
     T_cw = np.eye(4)
     T_cw[:3, :3], T_cw[:3, 3] = R, tvec.ravel()
     return PnPResult(True, np.linalg.inv(T_cw), inl, ransac_iterations(len(inl) / n, max_iters, confidence))
+
+
+def kabsch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """Rigid transforms (..., 4, 4) minimising ``|dst - T src|`` for batches of point sets (..., n, 3)."""
+    cs, cd = src.mean(axis=-2, keepdims=True), dst.mean(axis=-2, keepdims=True)
+    H = np.swapaxes(src - cs, -1, -2) @ (dst - cd)
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(np.swapaxes(Vt, -1, -2) @ np.swapaxes(U, -1, -2)))
+    D = np.zeros(H.shape)
+    D[..., 0, 0] = D[..., 1, 1] = 1.0
+    D[..., 2, 2] = np.where(d == 0, 1.0, d)
+    R = np.swapaxes(Vt, -1, -2) @ D @ np.swapaxes(U, -1, -2)
+    T = np.zeros(H.shape[:-2] + (4, 4))
+    T[..., :3, :3] = R
+    T[..., :3, 3] = cd[..., 0, :] - (R @ cs[..., 0, :, None])[..., 0]
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def ransac_rigid(src: np.ndarray, dst: np.ndarray, max_dist: float, iterations: int = 300,
+                 seed: int = 0) -> tuple[np.ndarray | None, np.ndarray]:
+    """3-point RANSAC for ``dst ~ T src`` then refits on the inliers; (T, inlier indices) or (None, [])."""
+    n = len(src)
+    if n < 3:
+        return None, np.zeros(0, np.int64)
+    rng = np.random.default_rng(seed)
+    # Distinct triples: the first 3 of a random permutation's key per hypothesis.
+    samples = np.argsort(rng.random((iterations, n)), axis=1)[:, :3]
+    T = kabsch(src[samples], dst[samples])  # (iters, 4, 4)
+    res = np.linalg.norm(np.einsum("hij,nj->hni", T[:, :3, :3], src) + T[:, None, :3, 3] - dst, axis=2)
+    count = (res < max_dist).sum(axis=1)
+    best = int(np.argmax(count))  # the first of equally good hypotheses: deterministic
+    inl = np.flatnonzero(res[best] < max_dist)
+    if len(inl) < 3:
+        return None, np.zeros(0, np.int64)
+    Tb = T[best]
+    for _ in range(3):  # refit on the inliers, re-score: converges in one or two rounds
+        Tb = kabsch(src[inl], dst[inl])
+        new = np.flatnonzero(np.linalg.norm(transform(Tb, src) - dst, axis=1) < max_dist)
+        if len(new) < 3 or np.array_equal(new, inl):
+            break
+        inl = new
+    return Tb, inl

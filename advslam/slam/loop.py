@@ -38,9 +38,10 @@ It depends only on ``Map.keyframes`` / ``Map.landmarks`` (``position``, ``observ
    candidate and its covisible neighbours) are then matched and kept where that pose explains them in 3D
    (``max_dist_m``) and in the image (``reproj_px``); the pose is refitted on them and refined by
    Levenberg-Marquardt on the reprojection error (OpenCV), and the loop is accepted with at least
-   ``min_inliers`` (ORB-SLAM2: 40). The RANSAC is written here, around a batched SVD, rather than Open3D's
-   ``registration_ransac_based_on_correspondence``: Open3D samples in parallel threads, so its result depends
-   on the thread schedule, and a run must be bit-reproducible. Last, the correction must be drift odometry
+   ``min_inliers`` (ORB-SLAM2: 40). The RANSAC (:func:`advslam.slam.geometry.ransac_rigid`) is written by
+   hand around a batched SVD rather than Open3D's ``registration_ransac_based_on_correspondence``: Open3D
+   samples in parallel threads, so its result depends on the thread schedule, and a run must be
+   bit-reproducible. Last, the correction must be drift odometry
    could have accumulated (``max_drift_ratio`` of the path between the two keyframes): a perfectly tiled
    texture verifies at a shift of one period, which nothing else can tell from a true revisit.
 3. **Correction** (:meth:`LoopCloser.close`): the essential graph (:mod:`advslam.slam.posegraph`) with every
@@ -63,7 +64,7 @@ import gtsam
 import numpy as np
 
 from advslam.errors import SlamError
-from advslam.slam.geometry import backproject, pose_delta, project, transform
+from advslam.slam.geometry import backproject, kabsch, pose_delta, project, ransac_rigid, transform
 from advslam.slam.loophook import LoopCorrection as HookCorrection
 from advslam.slam.loophook import apply_correction as hook_apply
 from advslam.slam.matching import match_descriptors
@@ -137,49 +138,6 @@ class LoopStats:
     rejected_drift: int = 0  #: verified loops whose correction exceeds what odometry could have drifted
     rejected_graph: int = 0  #: loops the rest of the pose graph contradicted
     accepted: int = 0
-
-
-def kabsch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """Rigid transforms (..., 4, 4) minimising ``|dst - T src|`` for batches of point sets (..., n, 3)."""
-    cs, cd = src.mean(axis=-2, keepdims=True), dst.mean(axis=-2, keepdims=True)
-    H = np.swapaxes(src - cs, -1, -2) @ (dst - cd)
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(np.swapaxes(Vt, -1, -2) @ np.swapaxes(U, -1, -2)))
-    D = np.zeros(H.shape)
-    D[..., 0, 0] = D[..., 1, 1] = 1.0
-    D[..., 2, 2] = np.where(d == 0, 1.0, d)
-    R = np.swapaxes(Vt, -1, -2) @ D @ np.swapaxes(U, -1, -2)
-    T = np.zeros(H.shape[:-2] + (4, 4))
-    T[..., :3, :3] = R
-    T[..., :3, 3] = cd[..., 0, :] - (R @ cs[..., 0, :, None])[..., 0]
-    T[..., 3, 3] = 1.0
-    return T
-
-
-def ransac_rigid(src: np.ndarray, dst: np.ndarray, max_dist: float, iterations: int = 300,
-                 seed: int = 0) -> tuple[np.ndarray | None, np.ndarray]:
-    """3-point RANSAC for ``dst ~ T src`` then refits on the inliers; (T, inlier indices) or (None, [])."""
-    n = len(src)
-    if n < 3:
-        return None, np.zeros(0, np.int64)
-    rng = np.random.default_rng(seed)
-    # Distinct triples: the first 3 of a random permutation's key per hypothesis.
-    samples = np.argsort(rng.random((iterations, n)), axis=1)[:, :3]
-    T = kabsch(src[samples], dst[samples])  # (iters, 4, 4)
-    res = np.linalg.norm(np.einsum("hij,nj->hni", T[:, :3, :3], src) + T[:, None, :3, 3] - dst, axis=2)
-    count = (res < max_dist).sum(axis=1)
-    best = int(np.argmax(count))  # the first of equally good hypotheses: deterministic
-    inl = np.flatnonzero(res[best] < max_dist)
-    if len(inl) < 3:
-        return None, np.zeros(0, np.int64)
-    Tb = T[best]
-    for _ in range(3):  # refit on the inliers, re-score: converges in one or two rounds
-        Tb = kabsch(src[inl], dst[inl])
-        new = np.flatnonzero(np.linalg.norm(transform(Tb, src) - dst, axis=1) < max_dist)
-        if len(new) < 3 or np.array_equal(new, inl):
-            break
-        inl = new
-    return Tb, inl
 
 
 def apply_correction(smap, corr: LoopCorrection) -> int:

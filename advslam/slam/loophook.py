@@ -1,4 +1,4 @@
-"""The hook a loop closer plugs into: what :class:`~advslam.slam.pipeline.Slam` calls and what it applies.
+"""The hook a loop closer plugs into: what :class:`~advslam.slam.system.Slam` calls and what it applies.
 
 The tracker calls :meth:`LoopCloser.on_keyframe` right after each keyframe insertion (the map holds the new
 keyframe, no bundle adjustment is in flight) and :meth:`LoopCloser.finish` once when the run ends. Either may

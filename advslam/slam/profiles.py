@@ -1,6 +1,6 @@
 """SLAM back-end profiles: which parts of the pipeline a run uses, so the study can attack different back ends.
 
-A profile sets the defaults of :class:`~advslam.slam.pipeline.SlamConfig`'s switches; a switch given
+A profile sets the defaults of :class:`~advslam.slam.config.SlamConfig`'s switches; a switch given
 explicitly (the ablations, e.g. ``use_ba=False``) overrides it. This registry is the one owner of the names
 (the CLI's ``--profile`` choices come from it).
 

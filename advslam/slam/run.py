@@ -1,9 +1,9 @@
 """Recording a SLAM run: the tracker's records -> ``frames.csv``, ``trajectory.txt``, ``metrics.json``.
 
-:func:`advslam.slam.pipeline.track` only tracks; this module streams each record to ``frames.csv`` as it
+:func:`advslam.slam.system.track` only tracks; this module streams each record to ``frames.csv`` as it
 arrives (a crash keeps the log so far), evaluates the trajectory against groundtruth with evo, and writes the
 trajectory and the metrics. The plain run (:func:`run_slam`, ``advslam slam``) and the attacked run
-(:mod:`advslam.experiment`) both record through here.
+(:mod:`advslam.study.notebook.experiment`) both record through here.
 """
 
 from __future__ import annotations
@@ -17,7 +17,9 @@ import numpy as np
 
 from advslam.data.camera import Camera
 from advslam.data.tum import Frame
-from advslam.slam.pipeline import FrameRecord, SlamConfig, SlamResult, track
+from advslam.slam.config import SlamConfig
+from advslam.slam.records import FrameRecord, SlamResult
+from advslam.slam.system import track
 
 #: The outputs of a SLAM run directory.
 SLAM_OUTPUTS = ("frames.csv", "trajectory.txt", "metrics.json")
@@ -83,7 +85,7 @@ def slam_metrics(result: SlamResult, config: SlamConfig, gt_path: str | Path | N
                  sequence_root: str | Path | None = None) -> dict:
     """The run's ``metrics.json``: trajectory metrics through evo (when there is groundtruth), throughput,
     per-stage timing, the configuration and provenance."""
-    from advslam.provenance import provenance, sequence_checksum, sha256_file
+    from advslam.core.provenance import provenance, sequence_checksum, sha256_file
 
     metrics: dict = {}
     if gt_path is not None:
@@ -110,7 +112,7 @@ def slam_metrics(result: SlamResult, config: SlamConfig, gt_path: str | Path | N
 def write_outputs(out_dir: str | Path, result: SlamResult, metrics: dict) -> None:
     """``trajectory.txt`` (TUM format, one pose per input frame) and ``metrics.json``, each atomically."""
     from advslam.eval.metrics import write_tum
-    from advslam.provenance import atomic_write_json
+    from advslam.core.provenance import atomic_write_json
 
     out = Path(out_dir)
     tmp = out / ".trajectory.txt.tmp"
@@ -138,9 +140,9 @@ def run_slam(frames: Sequence[Frame] | Iterable[Frame], camera: Camera, config: 
              out_dir: str | Path | None = None, gt_path: str | Path | None = None, progress: bool = True,
              on_record: Callable[[int, FrameRecord], None] | None = None, prefetch: bool = False) -> SlamResult:
     """Track ``frames`` and record the run: ``result.metrics`` always; with ``out_dir`` (an existing
-    directory, written in place: callers stage it, see :mod:`advslam.rundir`) also ``frames.csv``,
+    directory, written in place: callers stage it, see :mod:`advslam.core.rundir`) also ``frames.csv``,
     ``trajectory.txt`` and ``metrics.json``. ``gt_path`` defaults to the sequence's groundtruth when
-    ``frames`` is a TumSequence; ``on_record`` and ``prefetch`` as in :func:`~advslam.slam.pipeline.track`."""
+    ``frames`` is a TumSequence; ``on_record`` and ``prefetch`` as in :func:`~advslam.slam.system.track`."""
     config = config or SlamConfig()
     root = getattr(frames, "root", None)
     if gt_path is None and getattr(frames, "groundtruth_path", None) is not None and frames.groundtruth_path.is_file():

@@ -8,7 +8,7 @@ shears the rows by up to +-16 px about the middle one. ``benchmarks/rolling_shut
 with the groundtruth's angular velocity and measures what this costs the tracker.
 
 Here the angular velocity is the tracker's own, the constant-velocity model's rate (ORB-SLAM2's motion model,
-:meth:`advslam.slam.pipeline.Slam._set_velocity`), so compensation needs no groundtruth and no gyroscope; a
+:meth:`advslam.slam.tracking.Tracking.set_velocity`), so compensation needs no groundtruth and no gyroscope; a
 frame without a rate (the first, or right after a loss or relocalisation) is used as recorded. Only the
 rotation is undone: the camera's translation over 15 ms is millimetres. Every point keeps the depth the
 sensor gave it, as the Kinect registers its depth image to the colour camera's pixels.

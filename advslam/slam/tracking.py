@@ -1,297 +1,407 @@
-"""Tracking against the local map, ORB-SLAM2 style: guided matching by projection, motion-only pose optimisation.
+"""Tracking, ORB-SLAM2's ``Tracking``: each frame's pose against the map, and the LOST decision.
 
-:func:`search_by_projection` projects map points into a predicted pose and matches each to the keypoints
-within a search radius of its projection (descriptor distance + ratio test among those candidates, then one
-landmark per keypoint), the way ORB-SLAM2's ``ORBmatcher::SearchByProjection`` does. The candidates are the
-:data:`MAX_CANDIDATES` nearest keypoints inside the radius, from scipy's KD-tree in one vectorised query (all
-of them, as ORB-SLAM2 takes, would need a ragged per-point list; at ~1000 keypoints per frame a 15 px circle
-holds two or three on average), so only nearby pairs are ever compared. For ORB's pyramid the radius and the
-candidates follow each map point's predicted level, as in ORB-SLAM2.
+Per frame (profile ``full``/``orbslam2``, :mod:`advslam.slam.profiles`): predict the pose with a
+constant-velocity motion model, project the landmarks of the local map (the keyframes that observe what the
+last frame tracked and their best covisible neighbours) into it, match each to the keypoints within a search
+radius (:mod:`advslam.slam.search`), optimise the pose alone (robust, Huber; :mod:`advslam.slam.pose_optimization`);
+when that finds too little, fall back to matching the reference keyframe's descriptors with PnP-RANSAC; then
+search the local map again from the pose found, in a tighter radius, and optimise once more.
+``n_motion_inliers`` / ``n_ref_inliers`` / ``n_inliers`` in ``frames.csv`` are the inliers of each stage.
+In ``full``, dense RGB-D odometry (Open3D, hybrid) against the reference keyframe refines the feature pose.
+The state machine (:mod:`advslam.slam.state`) decides TRACKED / LOST and which estimate to keep: too few
+inliers, a pose far from the motion model's prediction or a high reprojection error are LOST. While LOST,
+every frame is matched against the whole keyframe database until one gives enough inliers (relocalisation).
+A tracked frame that needs a keyframe is handed to :mod:`advslam.slam.local_mapping`. Profile ``vo`` tracks
+frame-to-keyframe with PnP-RANSAC and never relocalises. Non-keyframes store their pose relative to their
+reference keyframe, so the final trajectory follows the keyframes' refinement. The first frame defines the
+world (identity).
 
-:func:`optimize_pose` is ORB-SLAM2's ``Optimizer::PoseOptimization`` with scipy's robust least squares: the
-stereo reprojection error of RGB-D observations (``u``, ``v`` and the virtual right coordinate
-``u - bf / z``, as in :mod:`advslam.slam.ba`), each in units of its keypoint's sigma (the pyramid level's scale
-factor: ORB's 1.2 ** octave; 1 px for single-scale front ends), a Huber kernel at the 95 % chi-square gate,
-and rounds that reclassify every correspondence as inlier or outlier by that gate and re-optimise on the
-inliers.
+Departures from ORB-SLAM2: the motion model's velocity is a rate per second (TUM's frame intervals vary), and
+it also gives the rolling shutter's rate (:mod:`advslam.slam.shutter`); when the motion model ends weak, the
+reference keyframe gets a second opinion (ORB-SLAM2 tries it only when the motion model fails); the dense
+odometry and the LOST rules of :mod:`advslam.slam.state` have no ORB-SLAM2 counterpart.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+import time
 
 import numpy as np
-from scipy.optimize import least_squares
-from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
 
-from advslam.data.camera import Camera
-from advslam.errors import SlamError
-from advslam.slam.ba import BF
-from advslam.slam.geometry import DEPTH_MIN, project
+from advslam.slam.features import Features
+from advslam.slam.geometry import pose_delta, solve_pnp
+from advslam.slam.map import Keyframe
+from advslam.slam.matching import match_descriptors
+from advslam.slam.pose_optimization import optimize_pose
+from advslam.slam.records import FrameRecord
+from advslam.slam.search import KeypointIndex, max_descriptor_distance, search_by_projection
+from advslam.slam.state import MAP_INITIALISED, Evidence, PoseSource, TrackingState, TrackingStateMachine
 
 logger = logging.getLogger(__name__)
 
-#: 95 % chi-square quantiles for 3 (stereo: u, v, u_R) and 2 (no depth: u, v) degrees of freedom: ORB-SLAM2's
-#: inlier gates, in units of the keypoint's pixel sigma.
-CHI2_STEREO, CHI2_MONO = 7.815, 5.991
-#: Keypoints considered around each projected map point (the nearest ones within the search radius; for a
-#: pyramid, this many from each of the two levels searched).
-MAX_CANDIDATES = 8
+
+def depth_message(rec: FrameRecord, config) -> str:
+    """Why a frame's depth is too sparse to start the map or add a keyframe."""
+    return (f"only {rec.valid_depth_pct:.1f}% of pixels have valid depth "
+            f"(< {100 * config.min_valid_depth:.0f}%)")
 
 
-def descriptor_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise distances of paired descriptors: Hamming bits for uint8, Euclidean for unit float vectors."""
-    if a.dtype == np.uint8:
-        if a.shape[1] % 8 == 0:  # the same bit count over 8-byte words: an eighth of the elements
-            a = np.ascontiguousarray(a).view(np.uint64)
-            b = np.ascontiguousarray(b).view(np.uint64)
-        return np.bitwise_count(np.bitwise_xor(a, b)).sum(axis=1, dtype=np.int64).astype(np.float64)
-    cos = np.einsum("ij,ij->i", a.astype(np.float64), b.astype(np.float64))
-    return np.sqrt(np.maximum(2.0 - 2.0 * cos, 0.0))
+class Tracking:
+    """The per-frame pose and LOST decision of a :class:`~advslam.slam.system.Slam`, whose map, records,
+    camera and odometry it shares; a keyframe it asks for is made by the system's local mapping."""
 
+    def __init__(self, system):
+        self.system = system
+        c = self.config = system.config
+        self.camera, self.map, self.records, self.odometry = system.camera, system.map, system.records, system.odometry
+        self.mapping = None  # the system's LocalMapping, set once it exists
+        self.machine = TrackingStateMachine(c.min_inliers, c.weak_inliers, c.agree_dt, c.agree_dr,
+                                            reloc_inliers=c.reloc_inliers, max_motion_dt=c.max_motion_dt,
+                                            max_motion_dr=c.max_motion_dr, max_rmse_px=c.max_rmse_px)
+        self.ref: Keyframe | None = None  # the reference keyframe
+        self.tracked: frozenset | None = None  # the landmarks the last tracked frame matched (None: lost)
+        self._reloc_at: int | None = None  # record count at the last relocalisation
+        self._velocity: np.ndarray | None = None  # the predicted motion to the frame being tracked
+        self._rate = None  # (rotation vector, translation) per second, as last tracked; None: no motion model
+        self.shutter_rate = None  # the rolling shutter's rate (rad/s) for the next frame; None: as recorded
+        self._last_tracked: list[int] = []  # record indices of the last two tracked frames
+        self._local_cache: tuple | None = None  # (key, ids, positions, descriptors, scales) of the local map
 
-def max_descriptor_distance(binary: bool, max_hamming: int, min_similarity: float) -> float:
-    """The absolute descriptor test of :mod:`advslam.slam.matching`, as a distance."""
-    return float(max_hamming) if binary else float(np.sqrt(max(2.0 - 2.0 * min_similarity, 0.0)))
+    def track(self, frame, rec: FrameRecord, feats: Features, uv, z, has_depth: bool) -> None:
+        """Fill ``rec`` for ``frame``: start the map, relocalise while LOST, or track (ORB-SLAM2's ``Track``)."""
+        if self.records:
+            self.predict_for(rec.timestamp)
+        if self.ref is None:
+            self.initialize(frame, rec, feats, uv, z, has_depth)
+        elif self.machine.state is TrackingState.LOST and self.config.use_relocalization:
+            self.relocalize(frame, rec, feats, uv, z, has_depth)
+        else:  # tracking; and in a profile without relocalisation, resuming against the last keyframe
+            self.track_frame(frame, rec, feats, uv, z, has_depth)
 
+    def append(self, rec: FrameRecord) -> None:
+        """Record ``rec`` as the last frame: the motion model's rate and the last tracked frames follow it."""
+        self.records.append(rec)
+        self.set_velocity(rec)
+        if rec.tracked:
+            self._last_tracked = (self._last_tracked + [len(self.records) - 1])[-2:]
 
-class KeypointIndex:
-    """A frame's keypoints indexed for :func:`search_by_projection`, built once per frame: a frame is searched
-    two to four times (motion model, wider radius, local map, reference keyframe), always on the same
-    keypoints. ``uv``: undistorted pixels; for a multi-scale front end, ``sigma`` (each keypoint's level
-    sigma, the scale factor to the power of its level) and ``pyramid`` (scale factor, levels)."""
+    def match(self, d0: np.ndarray, d1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        c = self.config
+        return match_descriptors(d0, d1, ratio=c.ratio, min_similarity=c.min_similarity,
+                                 max_hamming=c.max_hamming)
 
-    def __init__(self, uv: np.ndarray, sigma: np.ndarray | None = None,
-                 pyramid: tuple[float, int] | None = None) -> None:
-        uv = np.asarray(uv, np.float64).reshape(-1, 2)
-        self.tree = cKDTree(uv)
-        self.pyramid = pyramid
-        if pyramid is None:
-            self.level = np.zeros(len(uv), np.int64)
+    def world_pose(self, rec: FrameRecord) -> np.ndarray:
+        """A tracked record's current pose: its keyframe's (refined) pose times its relative pose."""
+        return self.map.keyframe(rec.ref_keyframe).T_wc @ rec.rel_pose
+
+    def motion_model(self) -> tuple[np.ndarray, bool]:
+        """``(pose, has_velocity)``: ORB-SLAM2's constant-velocity prediction, the last frame's current pose
+        times the last inter-frame motion scaled to this frame's interval (:meth:`set_velocity`), when the
+        last two frames were tracked (and the last was no relocalisation); else the last tracked pose."""
+        last = self.world_pose(self.records[self._last_tracked[-1]])
+        if self._velocity is not None and self._last_tracked[-1] == len(self.records) - 1:
+            return last @ self._velocity, True
+        return last, False
+
+    def set_velocity(self, rec: FrameRecord) -> None:
+        """The motion since the previous record as tracked, per second (rotation vector, translation): TUM's
+        frame intervals vary by +-20 %, which at fr1_rpy's 3 deg a frame is a degree of prediction error.
+
+        The rate is frozen here, as ORB-SLAM2's ``mVelocity`` is at the end of a frame, while the prediction
+        starts from the last frame's pose as it is when the next frame comes (:meth:`motion_model`, its
+        ``UpdateLastFrame``). Re-reading the rate after a BA landed would count the BA's correction of the
+        newest keyframe as motion and extrapolate it (measured, xfeat on the fr1_rpy head, three seeds: ATE
+        0.027-0.028 -> 0.037-0.040 m, and frames LOST as implausible)."""
+        prev = self.records[-2] if len(self.records) >= 2 else None
+        self._velocity = None
+        self._rate = None
+        if rec.tracked and prev is not None and prev.tracked and not rec.relocalized \
+                and rec.timestamp > prev.timestamp:
+            from scipy.spatial.transform import Rotation
+
+            # Both through their keyframes' current poses: a BA that landed at this frame's keyframe insertion
+            # moved the one and not yet the other's online estimate.
+            D = np.linalg.inv(self.world_pose(prev)) @ self.world_pose(rec)
+            dt = rec.timestamp - prev.timestamp
+            self._rate = (Rotation.from_matrix(D[:3, :3]).as_rotvec() / dt, D[:3, 3] / dt)
+        self.shutter_rate = None
+        if self._rate is not None and self.camera.readout_s:
+            # The rolling shutter's rate over the last two intervals when the frame before tracked too: a pose's
+            # error enters a rate as error / baseline, and a wrong rate shears the next frame and every landmark
+            # it creates (measured on the fr1_rpy head, xfeat/full: with the one-interval rate the run fell
+            # into a wrong pose in the fast stretch at some readouts and not at others).
+            first = self.records[-3] if len(self.records) >= 3 else None
+            if first is not None and first.tracked and not prev.relocalized and prev.timestamp > first.timestamp:
+                R = self.world_pose(first)[:3, :3].T @ self.world_pose(rec)[:3, :3]
+                self.shutter_rate = Rotation.from_matrix(R).as_rotvec() / (rec.timestamp - first.timestamp)
+            else:
+                self.shutter_rate = self._rate[0]
+
+    def predict_for(self, timestamp: float) -> None:
+        """Scale the velocity to the interval up to the new frame (``_velocity``, used by :meth:`motion_model`)."""
+        self._velocity = None
+        if self._rate is None:
+            return
+        from scipy.spatial.transform import Rotation
+
+        dt = timestamp - self.records[-1].timestamp
+        if dt <= 0:
+            return
+        V = np.eye(4)
+        V[:3, :3] = Rotation.from_rotvec(self._rate[0] * dt).as_matrix()
+        V[:3, 3] = self._rate[1] * dt
+        self._velocity = V
+
+    def initialize(self, frame, rec, feats, uv, z, has_depth) -> None:
+        n_depth = int((z > 0).sum())
+        if not has_depth or n_depth < self.config.min_init_points:
+            why = depth_message(rec, self.config) if not has_depth else \
+                f"{n_depth} keypoints with depth (< {self.config.min_init_points}) to start the map"
+            d = self.machine.commit(TrackingState.LOST, PoseSource.NONE, why)
+            self.fill_decision(rec, d)
+            return
+        T = np.eye(4)
+        kf = self.mapping.insert_keyframe(frame, rec, feats, uv, z, T, {}, self.system.odo_image)
+        d = self.machine.commit(TrackingState.TRACKED, PoseSource.PNP, MAP_INITIALISED)
+        self.fill_decision(rec, d)
+        self.set_pose(rec, kf, T)
+        rec.keyframe = True
+        logger.debug("initialised the map at frame %d with %d landmarks", frame.index, len(self.map.landmarks))
+
+    def fill_decision(self, rec: FrameRecord, d) -> None:
+        rec.state = d.state.value
+        rec.pose_source = d.source.value
+        rec.frames_since_lost = d.frames_since_lost
+        rec.reason = d.reason
+
+    def set_pose(self, rec: FrameRecord, kf: Keyframe, T_wc: np.ndarray) -> None:
+        rec.pose = T_wc
+        rec.ref_keyframe = kf.id
+        rec.rel_pose = np.linalg.inv(kf.T_wc) @ T_wc
+
+    def pnp_against(self, feats: Features, uv: np.ndarray, ids: np.ndarray, P: np.ndarray, D: np.ndarray, rec):
+        t = time.perf_counter()
+        i_cur, i_lm = self.match(feats.descriptors, D)
+        rec.t_matching += time.perf_counter() - t
+        rec.n_matches = max(rec.n_matches, len(i_cur))
+        rec.work += len(i_cur)
+        t = time.perf_counter()
+        pnp = solve_pnp(self.camera, P[i_lm], uv[i_cur], reproj_px=self.config.reproj_px,
+                        max_iters=self.config.ransac_iters, seed=self.config.seed)
+        rec.t_pnp += time.perf_counter() - t
+        rec.work += pnp.iterations
+        matches = {int(i_cur[k]): int(ids[i_lm[k]]) for k in pnp.inliers} if pnp.ok else {}
+        return pnp, matches
+
+    def refine(self, rec, src, kf: Keyframe, T_init: np.ndarray):
+        """Odometry against ``kf`` from ``T_init``: (ok, T_wc)."""
+        t = time.perf_counter()
+        r = self.odometry.refine(src, kf.odo_image, np.linalg.inv(kf.T_wc) @ T_init)
+        rec.t_odometry += time.perf_counter() - t
+        rec.work += self.odometry.work
+        rec.odom_fitness = r.fitness
+        return r.ok, kf.T_wc @ r.T_target_source
+
+    def local_map(self, ref: Keyframe, tracked: frozenset | None = None):
+        """The local map's landmarks. With ``tracked`` (the landmarks the last tracked frame matched):
+        ORB-SLAM2's local keyframes around them (:meth:`Map.tracking_keyframes`); without (no frame tracked
+        since the map started or was lost, or a relocalisation candidate): ``ref`` and its covisible
+        keyframes. Rebuilt only when that keyframe set or the map changes."""
+        c = self.config
+        if tracked:
+            local = self.map.tracking_keyframes(ref, tracked, c.tracking_keyframes)
         else:
-            if sigma is None:
-                raise SlamError("a multi-scale front end's keypoints need their sigmas (Features.sigma)")
-            self.level = np.rint(np.log(np.asarray(sigma, np.float64)) / np.log(pyramid[0])).astype(np.int64)
-        self._levels: dict[int, tuple[cKDTree | None, np.ndarray]] = {}
+            local = self.map.local_keyframes(ref, c.local_keyframes)
+        key = (tuple(kf.id for kf in local), self.map.edits, self.map.version)
+        if self._local_cache is None or self._local_cache[0] != key:
+            self._local_cache = (key, *self.map.local_landmarks(local))
+        return self._local_cache[1:]
 
-    def __len__(self) -> int:
-        return self.tree.n
+    def max_distance(self, feats: Features) -> float:
+        c = self.config
+        return max_descriptor_distance(feats.binary, c.max_hamming, c.min_similarity)
 
-    def at_level(self, level: int) -> tuple[cKDTree | None, np.ndarray]:
-        """``(tree, members)``: a KD-tree over the keypoints of pyramid ``level`` (None when it has none) and
-        their indices; built on first use."""
-        if level not in self._levels:
-            members = np.flatnonzero(self.level == level)
-            self._levels[level] = (cKDTree(self.tree.data[members]) if len(members) else None, members)
-        return self._levels[level]
+    def guided(self, rec, T: np.ndarray, ids, P, D, S, feats, uv, z, index: KeypointIndex, radius: float):
+        """Search the map points ``(ids, P, D)`` around their projection into ``T`` among the frame's keypoints
+        (``index``, over ``uv``) and optimise the pose on the matches: ``(fit, matches {keypoint: landmark
+        id})``, fit None when too few matched."""
+        c = self.config
+        t = time.perf_counter()
+        i_kp, i_lm, _ = search_by_projection(self.camera, T, P, D, index, feats.descriptors, radius,
+                                             c.ratio, self.max_distance(feats), S)
+        rec.t_matching += time.perf_counter() - t
+        rec.n_matches = max(rec.n_matches, len(i_kp))
+        rec.work += len(i_kp)
+        if len(i_kp) < 6:
+            return None, {}
+        t = time.perf_counter()
+        fit = optimize_pose(self.camera, T, P[i_lm], uv[i_kp], z[i_kp], rounds=c.pose_rounds,
+                            sigma_px=feats.sigmas(i_kp))
+        rec.t_pnp += time.perf_counter() - t
+        rec.work += fit.iterations
+        matches = {int(i_kp[k]): int(ids[i_lm[k]]) for k in fit.inliers}
+        return fit, matches
 
+    def track_local_map(self, rec, feats, uv, z, T_pred: np.ndarray, radius_last: float, strong: int):
+        """ORB-SLAM2's tracking: motion model (guided search of the local map around ``T_pred``), then the
+        local map again from the pose found, in ``radius_last``, unless the motion model already succeeded at
+        its first radius (its search was of the same local map). When that ends below ``strong`` inliers (the
+        state machine's bar), the reference keyframe (descriptor matching + PnP-RANSAC, then the local map)
+        gets its chance too (ORB-SLAM2 tries it only when the motion model fails outright; a second opinion
+        costs one RANSAC on the rare weak frame), and the stage with more inliers wins. ``(T_wc, matches,
+        fit)``; T_wc None when no stage found a pose."""
+        c = self.config
+        ids, P, D, S = self.local_map(self.ref, self.tracked)
+        index = KeypointIndex(uv, feats.sigma, feats.pyramid)
 
-def search_by_projection(camera: Camera, T_wc: np.ndarray, points: np.ndarray, descriptors: np.ndarray,
-                         keypoints: KeypointIndex, kp_descriptors: np.ndarray, radius: float, ratio: float,
-                         max_distance: float, scales: np.ndarray | None = None,
-                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Match map points to keypoints near their projection into ``T_wc``.
+        def n(f):
+            return 0 if f is None else len(f.inliers)
 
-    For a multi-scale front end (``keypoints.pyramid`` set; ``scales``: each map point's sigma at 1 m, NaN
-    where unknown) the search is ORB-SLAM2's ``SearchByProjection``: a map point at depth z is predicted at
-    level ``n = ceil(log_f(scales / z))`` (``MapPoint::PredictScale``, clipped to the pyramid), searches
-    ``radius`` times that level's scale factor, takes only keypoints of levels ``n - 1`` and ``n``, and
-    applies the ratio test only when the two best candidates share a level. Not carried over: the viewing-angle
-    radius factor and the distance-range (frustum) test. Without a pyramid, every map point searches ``radius``
-    among all keypoints.
+        fit, matches = self.guided(rec, T_pred, ids, P, D, S, feats, uv, z, index, c.search_radius_px)
+        first_ok = n(fit) >= c.min_motion_matches
+        if not first_ok:
+            fit2, m2 = self.guided(rec, T_pred, ids, P, D, S, feats, uv, z, index, 2 * c.search_radius_px)
+            if n(fit2) > n(fit):
+                fit, matches = fit2, m2
+        rec.n_motion_inliers = n(fit)
+        if n(fit) < c.min_motion_inliers:
+            fit, matches = None, {}
+        elif not first_ok:
+            fit2, m2 = self.guided(rec, fit.T_wc, ids, P, D, S, feats, uv, z, index, radius_last)
+            if n(fit2) >= n(fit):
+                fit, matches = fit2, m2
+        if n(fit) < strong:
+            rids, rP, rD, _ = self.map.local_landmarks([self.ref])
+            pnp, m = self.pnp_against(feats, uv, rids, rP, rD, rec)
+            rec.n_ref_inliers = len(m)
+            if pnp.ok:
+                fit2, m2 = self.guided(rec, pnp.T_wc, ids, P, D, S, feats, uv, z, index, radius_last)
+                if n(fit2) > n(fit):
+                    fit, matches = fit2, m2
+        if fit is None:
+            return None, {}, None
+        self.count_visible(ids, P, fit.T_wc, matches)
+        return fit.T_wc, matches, fit
 
-    Returns ``(i_kp, i_lm, visible)``: matched keypoint and map-point indices, and the mask of map points
-    that project inside the image in front of the camera (ORB-SLAM2's "visible" count for point culling).
-    """
-    empty = np.zeros(0, np.int64)
-    if len(points) == 0 or len(keypoints) == 0:
-        return empty, empty, np.zeros(len(points), bool)
-    uv, z = project(camera, T_wc, points)
-    visible = (z > DEPTH_MIN) & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) \
-        & (uv[:, 1] < camera.height)
-    vis = np.flatnonzero(visible)
-    if not len(vis):
-        return empty, empty, visible
-    if keypoints.pyramid is None:
-        lm, kp = _nearest(keypoints.tree, uv[vis], vis, radius)
-    else:
-        lm, kp = _candidates_by_level(keypoints, uv[vis], vis, scales[vis] / z[vis], radius)
-    if not len(lm):
-        return empty, empty, visible
-    kp_level = keypoints.level
-    dist = descriptor_distance(descriptors[lm], kp_descriptors[kp])
-    # Per map point: best and second-best candidate (ties broken by keypoint index, so runs are reproducible).
-    order = _order_by(lm, dist, kp)
-    lm, kp, dist = lm[order], kp[order], dist[order]
-    first = np.flatnonzero(np.r_[True, lm[1:] != lm[:-1]])
-    nxt = np.minimum(first + 1, len(dist) - 1)
-    has_second = np.r_[first[1:] - first[:-1] > 1, len(lm) - first[-1] > 1] & (kp_level[kp[nxt]] == kp_level[kp[first]])
-    second = np.where(has_second, dist[nxt], np.inf)
-    best = dist[first]
-    keep = (best <= max_distance) & (best < ratio * second)
-    lm, kp, best = lm[first[keep]], kp[first[keep]], best[keep]
-    # One map point per keypoint: the closest in descriptor space.
-    order = np.lexsort((lm, best, kp))
-    _, uniq = np.unique(kp[order], return_index=True)
-    sel = np.sort(order[uniq])
-    return kp[sel], lm[sel], visible
+    def count_visible(self, ids, P, T_wc, matches) -> None:
+        """ORB-SLAM2's per-landmark statistics for culling: predicted visible in a tracked frame, found there."""
+        from advslam.slam.geometry import project
 
+        uv, zc = project(self.camera, T_wc, P)
+        vis = (zc > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < self.camera.width) & (uv[:, 1] >= 0) \
+            & (uv[:, 1] < self.camera.height)
+        for lid in ids[vis]:
+            self.map.landmarks[int(lid)].visible += 1
+        for lid in matches.values():
+            self.map.landmarks[lid].found += 1
 
-def _order_by(lm: np.ndarray, dist: np.ndarray, kp: np.ndarray) -> np.ndarray:
-    """``np.lexsort((kp, dist, lm))``: by map point, then distance, then keypoint. Hamming distances are
-    small integers, so the three keys pack into one int64 and one argsort gives the same order (the
-    (map point, keypoint) pairs are distinct) at a third of lexsort's time."""
-    if len(lm) and dist.max() < 2 ** 15 and np.array_equal(dist, np.floor(dist)) and kp.max() < 2 ** 24 \
-            and lm.max() < 2 ** 24 and lm.min() >= 0 and kp.min() >= 0 and dist.min() >= 0:
-        return np.argsort((lm << 39) | (dist.astype(np.int64) << 24) | kp, kind="stable")
-    return np.lexsort((kp, dist, lm))
+    def track_frame(self, frame, rec, feats, uv, z, has_depth) -> None:
+        c = self.config
+        ref = self.ref
+        T_feat, matches, fit = None, {}, None
+        T_pred, has_velocity = self.motion_model()
+        recently = self._reloc_at is not None and len(self.records) - self._reloc_at <= c.reloc_frames
+        if c.use_pnp and c.use_local_map:
+            T_feat, matches, fit = self.track_local_map(rec, feats, uv, z, T_pred,
+                                                         c.reloc_radius_px if recently else c.local_radius_px,
+                                                         c.reloc_inliers if recently else c.min_inliers)
+            if fit is not None:
+                rec.rmse_px = fit.rmse_px
+        elif c.use_pnp:  # frame-to-keyframe (vo): the reference keyframe's landmarks
+            ids, P, D, _ = self.map.local_landmarks([ref])
+            pnp, matches = self.pnp_against(feats, uv, ids, P, D, rec)
+            rec.n_ref_inliers = len(matches)
+            T_feat = pnp.T_wc if pnp.ok else None
+        n_inl = len(matches)
+        rec.n_inliers = n_inl
+        if T_feat is not None and has_velocity:
+            rec.motion_dt, rec.motion_dr = pose_delta(T_pred, T_feat)
+        src = self.system.odo_image if has_depth else None  # None too without odometry
+        odom_ok, T_odo = None, None
+        if src is not None:
+            odom_ok, T_odo = self.refine(rec, src, ref, T_feat if T_feat is not None else T_pred)
+        dt = dr = float("inf")
+        if T_feat is not None and odom_ok:
+            dt, dr = pose_delta(T_feat, T_odo)
+        d = self.machine.update(Evidence(n_inl, c.use_pnp, odom_ok, dt, dr, motion_dt=rec.motion_dt,
+                                         motion_dr=rec.motion_dr, rmse_px=rec.rmse_px,
+                                         recently_relocalized=recently))
+        self.fill_decision(rec, d)
+        if d.state is TrackingState.LOST:
+            self.tracked = None
+            return
+        T = T_odo if d.source is PoseSource.ODOMETRY else T_feat
+        self.set_pose(rec, ref, T)
+        self.tracked = frozenset(matches.values()) or None
+        if has_depth and self.mapping.need_keyframe(ref, T, matches):
+            self.mapping.insert_keyframe(frame, rec, feats, uv, z, T, matches, self.system.odo_image)
 
-
-def _nearest(tree: cKDTree, uv: np.ndarray, rows: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """``(map point, keypoint)`` pairs: the :data:`MAX_CANDIDATES` nearest keypoints of ``tree`` within
-    ``radius`` of each projection ``uv`` (map points ``rows``)."""
-    k = min(MAX_CANDIDATES, tree.n)
-    px, idx = tree.query(uv, k=k, distance_upper_bound=radius)
-    px, idx = px.reshape(len(rows), k), idx.reshape(len(rows), k)
-    ok = np.isfinite(px)
-    return np.repeat(rows, k).reshape(len(rows), k)[ok], idx[ok].astype(np.int64)
-
-
-def _candidates_by_level(keypoints: KeypointIndex, uv: np.ndarray, rows: np.ndarray, sigma_pred: np.ndarray,
-                         radius: float):
-    """ORB-SLAM2's candidates for a pyramid: a map point predicted at level n (``ceil`` of the log of its
-    predicted sigma, as ``PredictScale``, clipped to the pyramid) gets the nearest keypoints of levels n - 1
-    and n within ``radius x factor ** n``; one KD-tree per level, so the level window always has its
-    :data:`MAX_CANDIDATES` a level. Map points of unknown scale search every level within ``radius``."""
-    factor, levels = keypoints.pyramid
-    x = np.log(sigma_pred) / np.log(factor)
-    known = np.isfinite(x)
-    # ceil less a hair: a point seen at the depth that created it keeps its own level.
-    n = np.clip(np.ceil(np.where(known, x, 0.0) - 1e-6), 0, levels - 1).astype(np.int64)
-    lm_parts, kp_parts = [], []
-    if (~known).any():
-        lm, kp = _nearest(keypoints.tree, uv[~known], rows[~known], radius)
-        lm_parts.append(lm), kp_parts.append(kp)
-    for level in np.unique(n[known]):
-        at = known & (n == level)
-        for lev in (level - 1, level):
-            tree, members = keypoints.at_level(int(lev))
-            if tree is None:
-                continue
-            lm, kp = _nearest(tree, uv[at], rows[at], radius * factor ** level)
-            lm_parts.append(lm), kp_parts.append(members[kp])
-    if not lm_parts:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    return np.concatenate(lm_parts), np.concatenate(kp_parts)
-
-
-@dataclass
-class PoseFit:
-    T_wc: np.ndarray
-    inliers: np.ndarray  #: indices into the correspondences
-    rmse_px: float  #: RMS reprojection error per residual component over the inliers (pixels)
-    iterations: int  #: residual evaluations (a deterministic work count)
-
-
-def _transform(x: np.ndarray, pc0: np.ndarray) -> np.ndarray:
-    """``pc0`` moved by the left increment ``x`` (rotation vector, translation)."""
-    return Rotation.from_rotvec(x[:3]).apply(pc0) + x[3:]
-
-
-def _residuals(pc: np.ndarray, obs: np.ndarray, stereo: np.ndarray, K: tuple) -> np.ndarray:
-    """(u, v, u_R) reprojection residuals, (N, 3), of camera-frame points ``pc``."""
-    fx, fy, cx, cy = K
-    z = np.maximum(pc[:, 2], 1e-3)  # behind the camera: a large residual, classified an outlier below
-    u = fx * pc[:, 0] / z + cx
-    r = np.empty((len(pc), 3))
-    r[:, 0] = u - obs[:, 0]
-    r[:, 1] = (fy * pc[:, 1] / z + cy) - obs[:, 1]
-    r[:, 2] = np.where(stereo, (u - BF / z) - obs[:, 2], 0.0)
-    return r
-
-
-def _jacobian(pc: np.ndarray, stereo: np.ndarray, K: tuple) -> np.ndarray:
-    """d residual / d (rotation vector, translation), (3N, 6), of camera-frame points ``pc``; the rotation part
-    is that of a left increment (``-[p]x``), exact at ``x = 0`` and close for the few-degree steps taken here.
-    Each row's derivative a by the point is (a_X, 0, a_Z) for u and u_R and (0, a_Y, a_Z) for v; by the
-    rotation it is a (-[p]x) = p x a, written out without the products with a's zero."""
-    fx, fy, _, _ = K
-    X, Y, Zp = pc[:, 0], pc[:, 1], pc[:, 2]
-    Z = np.maximum(Zp, 1e-3)
-    ux, uz = fx / Z, -fx * X / Z ** 2
-    vy, vz = fy / Z, -fy * Y / Z ** 2
-    rz = uz + BF / Z ** 2
-    J = np.zeros((len(pc), 3, 6))
-    for row, az in ((0, uz), (2, rz)):  # u and u_R: a = (ux, 0, az)
-        J[:, row, 0], J[:, row, 1], J[:, row, 2] = Y * az, Zp * ux - X * az, -(Y * ux)
-        J[:, row, 3], J[:, row, 5] = ux, az
-    J[:, 1, 0], J[:, 1, 1], J[:, 1, 2] = Y * vz - Zp * vy, -(X * vz), X * vy  # v: a = (0, vy, vz)
-    J[:, 1, 4], J[:, 1, 5] = vy, vz
-    J[~stereo, 2] = 0.0
-    return J.reshape(-1, 6)
-
-
-class _PoseProblem:
-    """The residuals and Jacobian of one optimisation round for scipy: least_squares asks for both at each
-    accepted step, so the moved points of the last ``x`` are kept rather than computed twice."""
-
-    def __init__(self, pc0: np.ndarray, obs: np.ndarray, stereo: np.ndarray, sig: np.ndarray, K: tuple):
-        self.pc0, self.obs, self.stereo, self.K = pc0, obs, stereo, K
-        self.s_r, self.s_j = sig, np.repeat(sig, 3, axis=0)
-        self._x, self._pc = None, None
-
-    def _moved(self, x: np.ndarray) -> np.ndarray:
-        key = x.tobytes()
-        if key != self._x:
-            self._x, self._pc = key, _transform(x, self.pc0)
-        return self._pc
-
-    def residuals(self, x: np.ndarray) -> np.ndarray:
-        return (_residuals(self._moved(x), self.obs, self.stereo, self.K) / self.s_r).ravel()
-
-    def jacobian(self, x: np.ndarray) -> np.ndarray:
-        return _jacobian(self._moved(x), self.stereo, self.K) / self.s_j
-
-
-def optimize_pose(camera: Camera, T_wc: np.ndarray, points: np.ndarray, uv: np.ndarray, z: np.ndarray,
-                  rounds: int = 2, max_nfev: int = 10, sigma_px: float | np.ndarray = 1.0) -> PoseFit:
-    """Motion-only refinement of ``T_wc`` from world ``points`` seen at undistorted pixels ``uv`` with depth
-    ``z`` (0: none). Each round optimises the current inliers with a Huber loss (scipy ``least_squares``,
-    trust-region reflective, left-multiplied rotation-vector/translation increments on ``T_cw``) and then
-    reclassifies all correspondences by the chi-square gate. ``sigma_px``: the keypoints' pixel sigma, one
-    for all or one each (a pyramid level's scale factor): residuals are in sigmas, the gate scales with its
-    square, and ``rmse_px`` is in sigmas too (pixels when every sigma is 1)."""
-    T_cw = np.linalg.inv(T_wc)
-    pc0_all = points @ T_cw[:3, :3].T + T_cw[:3, 3]
-    stereo = z > 0
-    obs = np.column_stack([uv, np.where(stereo, uv[:, 0] - BF / np.where(stereo, z, 1.0), 0.0)])
-    # One sigma per correspondence (a scalar broadcast: dividing by 1.0 leaves every bit as it was).
-    sig = np.broadcast_to(np.asarray(sigma_px, np.float64), (len(points),))[:, None]
-    gate = np.where(stereo, CHI2_STEREO, CHI2_MONO) * sig[:, 0] ** 2
-    K = (camera.fx, camera.fy, camera.cx, camera.cy)
-    inl = np.arange(len(points))
-    x = np.zeros(6)
-    nfev = 0
-    for _ in range(rounds):
-        if len(inl) < 3:
-            break
-        # sigmas per residual row (u, v, u_R); the Jacobian has three rows per correspondence
-        prob = _PoseProblem(pc0_all[inl], obs[inl], stereo[inl], sig[inl], K)
-        sol = least_squares(prob.residuals, x, jac=prob.jacobian, loss="huber",
-                            f_scale=float(np.sqrt(CHI2_STEREO)), max_nfev=max_nfev, method="trf", x_scale=1.0)
-        x, nfev = sol.x, nfev + int(sol.nfev)
-        pc_all = _transform(x, pc0_all)
-        r = _residuals(pc_all, obs, stereo, K)
-        inl = np.flatnonzero(((r ** 2).sum(axis=1) < gate) & (pc_all[:, 2] > DEPTH_MIN))
-    D = np.eye(4)
-    D[:3, :3], D[:3, 3] = Rotation.from_rotvec(x[:3]).as_matrix(), x[3:]
-    T_new = np.linalg.inv(D @ T_cw)
-    if len(inl):
-        r = _residuals(_transform(x, pc0_all[inl]), obs[inl], stereo[inl], K) / sig[inl]
-        n_comp = 2 * len(inl) + int(stereo[inl].sum())
-        rmse = float(np.sqrt((r ** 2).sum() / n_comp))
-    else:
-        rmse = float("inf")
-    return PoseFit(T_new, inl, rmse, nfev)
+    def relocalize(self, frame, rec, feats, uv, z, has_depth) -> None:
+        """ORB-SLAM2's relocalisation over the keyframe database: the keyframes with most descriptor matches
+        get a PnP-RANSAC; the best is refined by a guided search of its local map, and the frame relocalises
+        when that ends with ``reloc_inliers`` inliers."""
+        c = self.config
+        best = (None, {}, None)
+        kfs = self.map.keyframes if c.reloc_max_keyframes is None else self.map.keyframes[-c.reloc_max_keyframes:]
+        if len(feats) >= c.reloc_min_inliers:
+            scored = []
+            t = time.perf_counter()
+            for kf in reversed(kfs):
+                obs = kf.observed()
+                if len(obs) < c.reloc_min_inliers:
+                    continue
+                i_cur, i_kf = match_descriptors(feats.descriptors, kf.features.descriptors[obs], ratio=c.reloc_ratio,
+                                                min_similarity=c.min_similarity, max_hamming=c.max_hamming)
+                rec.work += len(i_cur)
+                if len(i_cur) >= c.reloc_min_inliers:
+                    scored.append((len(i_cur), kf.id, kf, obs[i_kf], i_cur))
+            rec.t_matching += time.perf_counter() - t
+            # Most matches first; the newer keyframe on ties (reversed order above, so a stable sort by count).
+            scored.sort(key=lambda e: (-e[0], -e[1]))
+            for _, _, kf, kps, i_cur in scored[: c.reloc_candidates]:
+                ids = kf.landmark_ids[kps]
+                P = np.array([self.map.landmarks[int(i)].position for i in ids])
+                t = time.perf_counter()
+                pnp = solve_pnp(self.camera, P, uv[i_cur], reproj_px=c.reproj_px, max_iters=c.ransac_iters,
+                                seed=c.seed)
+                rec.t_pnp += time.perf_counter() - t
+                rec.work += pnp.iterations
+                if pnp.ok and len(pnp.inliers) > len(best[1]):
+                    best = (kf, {int(i_cur[k]): int(ids[k]) for k in pnp.inliers}, pnp)
+        kf, matches, pnp = best
+        rec.n_ref_inliers = len(matches)
+        T = None
+        if kf is not None and len(matches) >= c.reloc_min_inliers:
+            if c.use_local_map:
+                lids, lP, lD, lS = self.local_map(kf)
+                fit, matches = self.guided(rec, pnp.T_wc, lids, lP, lD, lS, feats, uv, z,
+                                            KeypointIndex(uv, feats.sigma, feats.pyramid), c.reloc_radius_px)
+                if fit is not None:
+                    T, rec.rmse_px = fit.T_wc, fit.rmse_px
+                    self.count_visible(lids, lP, T, matches)
+            else:
+                T = pnp.T_wc
+        rec.n_inliers = len(matches) if T is not None else 0
+        # ORB-SLAM2's bar. An agreeing dense odometry is no second opinion here: started at the candidate pose,
+        # it stays near it wherever the views overlap a little (a fr1_rpy frame relocalised 80 deg off that way).
+        source, agree = PoseSource.PNP, False
+        if T is not None and rec.n_inliers >= c.min_inliers and self.odometry is not None and has_depth:
+            ok, T_odo = self.refine(rec, self.system.odo_image, kf, T)
+            agree = ok and self.machine.agree(Evidence(rec.n_inliers, True, ok, *pose_delta(T, T_odo)))
+            if agree:
+                T, source = T_odo, PoseSource.ODOMETRY
+        if T is None or rec.n_inliers < c.reloc_inliers:
+            d = self.machine.commit(TrackingState.LOST, PoseSource.NONE,
+                                    f"relocalization: best keyframe gave {rec.n_inliers} inliers "
+                                    f"(< {c.reloc_inliers})" if len(feats) else "no features")
+            self.fill_decision(rec, d)
+            return
+        d = self.machine.commit(TrackingState.TRACKED, source, f"relocalized on keyframe {kf.id} "
+                                f"(frame {kf.frame_index}) with {len(matches)} inliers")
+        self.fill_decision(rec, d)
+        rec.relocalized = True
+        self._reloc_at = len(self.records)
+        self.ref = kf
+        self.set_pose(rec, kf, T)
+        self.tracked = frozenset(matches.values()) or None

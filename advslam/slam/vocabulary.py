@@ -261,7 +261,7 @@ def extract_training_descriptors(seq_dirs: list[str | Path], features: str, stri
                                  max_frames: int | None = None, top_k: int = 1000) -> tuple[list, dict]:
     """Descriptors of every ``stride``-th frame (at most ``max_frames`` per sequence) and their provenance."""
     from advslam.data.tum import TumSequence
-    from advslam.provenance import sequence_checksum
+    from advslam.core.provenance import sequence_checksum
     from advslam.slam.features import make_extractor
 
     extractor = make_extractor(features, top_k=top_k)
@@ -278,7 +278,7 @@ def extract_training_descriptors(seq_dirs: list[str | Path], features: str, stri
 
 
 def main(argv: list[str] | None = None) -> int:
-    from advslam.provenance import provenance
+    from advslam.core.provenance import provenance
 
     ap = argparse.ArgumentParser(prog="python -m advslam.slam.vocabulary", description=__doc__.split("\n")[0])
     ap.add_argument("sequences", nargs="+", help="TUM sequence directories to train on")

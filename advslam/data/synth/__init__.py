@@ -40,7 +40,7 @@ from advslam.data.synth.render import SYNTH_CAMERA, Renderer
 from advslam.data.synth.scene import CLASSES
 from advslam.data.synth.trajectory import ANGULAR_RANGE_DPS, FPS, SPEED_RANGE_MPS, motion_statistics, trajectory
 from advslam.errors import ConfigError, DataError
-from advslam.provenance import atomic_write_json, atomic_write_text, provenance, umask_mode
+from advslam.core.provenance import atomic_write_json, atomic_write_text, provenance, umask_mode
 
 __all__ = ["ANGULAR_RANGE_DPS", "CLASSES", "FPS", "MAX_DEPTH_M", "MIN_BOX_PIXELS", "SPEED_RANGE_MPS", "SYNTH_CAMERA",
            "SYNTH_VERSION", "T0", "ensure_synthetic", "motion_statistics", "render_sequence", "trajectory"]
@@ -198,7 +198,7 @@ def render_sequence(out_dir: str | Path, frames: int = 300, seed: int = 0, nthre
 def ensure_synthetic(frames: int = 300, seed: int = 0, root: str | Path | None = None) -> Path:
     """The synthetic sequence ``n{frames}_s{seed}`` under ``root`` (default ``cache_dir()/synth``),
     rendered first if it is missing or stale."""
-    from advslam.paths import cache_dir
+    from advslam.core.paths import cache_dir
 
     base = Path(root) if root is not None else cache_dir() / "synth"
     return render_sequence(base / f"n{frames}_s{seed}", frames=frames, seed=seed)

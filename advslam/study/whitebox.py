@@ -13,10 +13,10 @@ SLAM's RANSAC seed, so every run is paired with the control of the same seed):
   across RGB) and independent random signs;
 - the **clean** run (its spread over RANSAC seeds).
 
-Runs go through :func:`advslam.experiment.run_experiment` into ``runs_dir/SEQ/FE-PROFILE-nFRAMES-sSTART/ATTACK/
+Runs go through :func:`advslam.study.experiment.run_experiment` into ``runs_dir/SEQ/FE-PROFILE-nFRAMES-sSTART/ATTACK/
 seedS``, so a rerun is read back, not redone; deterministic attacks' bank keys ignore the seed, so the seeds
 after the first reuse their gradients and pay only for SLAM. :func:`summarize` turns the per-seed rows into one
-row per attack: means with bootstrap 95 % CIs over seeds (:mod:`advslam.stats`), and the ratio of median PnP
+row per attack: means with bootstrap 95 % CIs over seeds (:mod:`advslam.report.stats`), and the ratio of median PnP
 inliers to the luma-matched control's, per seed and then bootstrapped (pairing removes the RANSAC seed's own
 effect). Issue 11's goal is a white-box ratio <= :data:`GOAL_RATIO`.
 """
@@ -78,7 +78,7 @@ def learned_front_ends() -> tuple[str, ...]:
 
 def lost_gate(profile: str) -> int:
     """The PnP inliers below which the profile's tracker calls a frame LOST."""
-    from advslam.slam.pipeline import SlamConfig
+    from advslam.slam.config import SlamConfig
 
     return SlamConfig(profile=profile).min_inliers
 
@@ -133,9 +133,9 @@ def compare(seq_dir: str | Path, *, eps: float = 0.03, steps: int = 10, frames: 
             progress: bool = False) -> pd.DataFrame:
     """Run (or read back) every attack of :func:`attacks` and the clean run for every seed; one row per
     (attack, seed) with what each run says about the tracker's margin (see the module docstring)."""
-    from advslam.breakpoints import frame_stats
-    from advslam.experiment import run_experiment
-    from advslam.study import run_provenance, sequence_name, surrogate_name
+    from advslam.study.breakpoints import frame_stats
+    from advslam.study.experiment import run_experiment
+    from advslam.study.notebook import run_provenance, sequence_name, surrogate_name
 
     rungs = select_ladder(ladder)
     seeds = list(seeds)
@@ -156,7 +156,7 @@ def compare(seq_dir: str | Path, *, eps: float = 0.03, steps: int = 10, frames: 
                 "median_inliers": fs.median_inliers, "p5_inliers": fs.p5_inliers,
                 "lost_pct": 100 * fs.lost_fraction, "ate_rmse": res.metrics.get("ate_rmse_se3_m"),
                 "ssim": summary.get("mean_ssim"),
-                # the columns study.glue_runs glues (advslam.study.GLUE_COLUMNS) and the run's provenance
+                # the columns study.glue_runs glues (advslam.study.notebook.GLUE_COLUMNS) and the run's provenance
                 "run": name, "sequence": sequence_name(str(seq_dir)), "features": front_end, "profile": profile,
                 **{k: res.metrics.get(k) for k in ("ate_mean_origin_m", "ate_rmse_se3_m", "untracked_pct")},
                 "attacked_frac": summary.get("attacked_frac"), "gradients": summary.get("gradients"),
@@ -168,7 +168,7 @@ def compare(seq_dir: str | Path, *, eps: float = 0.03, steps: int = 10, frames: 
 
 
 def _estimate(values: Iterable[Any], prefix: str) -> dict:
-    from advslam.stats import bootstrap_mean
+    from advslam.report.stats import bootstrap_mean
 
     vals = [float(v) for v in values if v is not None and pd.notna(v)]
     if not vals:

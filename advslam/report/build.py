@@ -1,13 +1,13 @@
 """``advslam report``: the study's Tables 1-3 and the transfer table from a batch's ``results.json``.
 
-Notebooks glue their tables (:mod:`advslam.study`) as lists of records under fixed scrap names, one row per
+Notebooks glue their tables (:mod:`advslam.study.notebook`) as lists of records under fixed scrap names, one row per
 run, each with its ``sequence``: ``all_frames`` (02), ``rate`` (03), ``targeted`` (07), ``depth`` (08),
 ``transfer`` (09) and ``detection_stats`` (05, one mapping). The report concatenates a scrap over every job
 and pivots it into tables (CSV and Markdown) and ``README.md``, whose sections are, in order: **Findings**
-(:mod:`advslam.findings`: a sentence per attack against its noise control, with the verdict rule), **Paper vs
-this project** (:mod:`advslam.paper`: the study's reference numbers beside this project's), **Limitations**
+(:mod:`advslam.report.findings`: a sentence per attack against its noise control, with the verdict rule), **Paper vs
+this project** (:mod:`advslam.report.paper`: the study's reference numbers beside this project's), **Limitations**
 (what stands in for the study's set-up), the tables, the figures, the jobs and the provenance, with the result
-of :func:`advslam.report_check.check_provenance` (``advslam report --check`` runs that check alone).
+of :func:`advslam.report.check.check_provenance` (``advslam report --check`` runs that check alone).
 """
 
 from __future__ import annotations
@@ -23,11 +23,11 @@ from typing import Any
 import pandas as pd
 
 from advslam.errors import ConfigError, DataError
-from advslam.provenance import atomic_write_text, provenance, sequence_checksum
-from advslam.findings import findings_markdown
-from advslam.paper import NOT_OFFLINE, NOT_RUN, comparison_tables, headline_lines, load_reference, paper_intro
-from advslam.report_check import check_provenance
-from advslam.study import RANDOM_SURROGATE, STUDY_SEQUENCES, resolve_sequence, surrogate_name
+from advslam.core.provenance import atomic_write_text, provenance, sequence_checksum
+from advslam.report.findings import findings_markdown
+from advslam.report.paper import NOT_OFFLINE, NOT_RUN, comparison_tables, headline_lines, load_reference, paper_intro
+from advslam.report.check import check_provenance
+from advslam.study.notebook import RANDOM_SURROGATE, STUDY_SEQUENCES, resolve_sequence, surrogate_name
 
 logger = logging.getLogger(__name__)
 
@@ -121,7 +121,7 @@ def spread_table(clean: pd.DataFrame, metrics: Sequence[str] = ("ate_mean_origin
                                                                   "untracked_pct")) -> pd.DataFrame:
     """The clean runs' own spread over SLAM (RANSAC) seeds, per sequence: mean, bootstrap 95 % CI and the
     coefficient of variation of each metric; the noise a single attacked run sits in."""
-    from advslam.stats import bootstrap_mean
+    from advslam.report.stats import bootstrap_mean
 
     if clean.empty:
         return pd.DataFrame()
@@ -168,11 +168,11 @@ def breakpoint_table(results: dict) -> pd.DataFrame:
 
 def batch_markdown(out: Path, jobs_in_results: Iterable[str] = ()) -> list[str]:
     """The Batch section from the invocation records in ``out`` (``batch.json``, and ``batch.N.json`` of earlier
-    invocations into it, :func:`advslam.batch.batch_records`): each invocation's wall time, machine, workers
+    invocations into it, :func:`advslam.batch.runner.batch_records`): each invocation's wall time, machine, workers
     and commit; whether one invocation ran every job of the results (``jobs_in_results``) itself and was not
     interrupted (one uninterrupted batch); and where the time went, job by job, from the invocation that
     executed the job (a later invocation may reuse runs an earlier one cached: its minutes are its own)."""
-    from advslam.batch import batch_records
+    from advslam.batch.runner import batch_records
 
     records = [(p.name, json.loads(p.read_text())) for p in batch_records(out)]
     if not records:

@@ -2,13 +2,13 @@
 
 Every run table the notebooks glue (:data:`RUN_SCRAPS`) is grouped by sequence and condition (eps, rate,
 channel, front end...). In each group every attack (method x surrogate) is set against the random-sign noise
-control of the same group: the control's mean with its bootstrap CI over seeds (:func:`advslam.stats.bootstrap_mean`).
+control of the same group: the control's mean with its bootstrap CI over seeds (:func:`advslam.report.stats.bootstrap_mean`).
 
 Verdict rule (:func:`verdict`): does the attack's run differ from the control's runs by more than the
 control's own run-to-run spread? An attack of one run (a deterministic attack) has an effect *beyond noise*
-when it lies outside the control's 95 % prediction interval for one run (:func:`advslam.stats.prediction_interval`);
+when it lies outside the control's 95 % prediction interval for one run (:func:`advslam.report.stats.prediction_interval`);
 an attack over several seeds when the 95 % (Welch) CI of the difference of the two means excludes 0
-(:func:`advslam.stats.mean_difference`). Above: ``larger than noise``; below: ``smaller than noise``; else
+(:func:`advslam.report.stats.mean_difference`). Above: ``larger than noise``; below: ``smaller than noise``; else
 ``no effect beyond noise``. A control of one seed, or whose seeds all give the same value (e.g. 0 %
 untracked), has no spread to judge by, so it gives no verdict. (The CI of the
 control's *mean* is the wrong yardstick for one run: it narrows with every seed, and one run with no effect
@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from advslam.stats import Estimate, bootstrap_mean, mean_difference, prediction_interval
+from advslam.report.stats import Estimate, bootstrap_mean, mean_difference, prediction_interval
 
 #: Run tables of the notebooks: scrap -> (schedule phrase, the columns that define one condition besides the
 #: sequence). ``{column}`` in the phrase is filled from the group.
@@ -196,7 +196,7 @@ def findings_markdown(results: dict) -> list[str]:
              "control's run-to-run spread); an attack over several seeds when the 95 % CI of the difference of "
              "the means excludes 0. A control of one seed, or whose seeds all agree, has no spread and gives no "
              "verdict. "
-             "Sentences and rule: `advslam/findings.py`; numbers: the scraps of the notebook named.", ""]
+             "Sentences and rule: `advslam/report/findings.py`; numbers: the scraps of the notebook named.", ""]
     if not found:
         return lines + ["_no attack with a noise control in these results_", ""]
     counts = pd.Series([f.verdict for f in found]).value_counts()

@@ -25,7 +25,7 @@ TRACKED_PACKAGES = ("numpy", "opencv-python-headless", "open3d", "torch", "torch
 def git_sha() -> str:
     """The checkout's commit (with ``-dirty`` when code or parameters have uncommitted changes; generated
     ``reports/`` do not count), or ``unknown``."""
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]  # the checkout
     try:
         sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
                              check=True, timeout=10).stdout.strip()
@@ -66,12 +66,30 @@ def cpu_numeric_flags() -> list[str]:
     return [f for f in NUMERIC_CPU_FLAGS if f in flags]
 
 
+def cpu_model() -> str:
+    """The CPU's vendor, family and model (Linux ``/proc/cpuinfo``; ``platform.processor()`` elsewhere): the
+    numerical libraries pick kernels by them as well as by the feature flags (OpenBLAS's core detection, MKL's and
+    oneDNN's vendor checks). Measured: an AMD EPYC (family 25, model 17) with the very flags of the machine that
+    recorded the regression golden gave the fr1_xyz head's orb trajectory other bits (ATE 1e-13 m apart)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return platform.processor()
+    info: dict[str, str] = {}
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        info.setdefault(key.strip(), value.strip())
+    parts = [info.get(k, "") for k in ("vendor_id", "cpu family", "model", "CPU implementer", "CPU part")]
+    return " ".join(p for p in parts if p) or platform.processor()
+
+
 @lru_cache(maxsize=1)
 def numerics_fingerprint() -> str:
-    """Who rounds how: the architecture, :func:`cpu_numeric_flags` and :func:`package_versions`, hashed (16 hex).
-    Deterministic runs are bit-identical between two machines of the same fingerprint; across fingerprints they
-    agree only to the tracker's amplification of rounding (the regression goldens are kept per fingerprint)."""
-    return sha256_json({"machine": platform.machine(), "cpu": cpu_numeric_flags(),
+    """Who rounds how: the architecture, :func:`cpu_model`, :func:`cpu_numeric_flags` and
+    :func:`package_versions`, hashed (16 hex). Deterministic runs are bit-identical between two machines of the
+    same fingerprint; across fingerprints they agree only to the tracker's amplification of rounding (the
+    regression goldens are kept per fingerprint)."""
+    return sha256_json({"machine": platform.machine(), "cpu_model": cpu_model(), "cpu": cpu_numeric_flags(),
                         "packages": package_versions()})[:16]
 
 

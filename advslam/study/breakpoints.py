@@ -7,7 +7,7 @@ the per-seed results of an attack and of its noise control (same seeds, so the R
 eps*, eps*_noise, the advantage eps*_noise / eps*_attack with a bootstrap 95 % CI over seeds, the margin left
 where nothing up to :data:`EPS_MAX` breaks tracking, and the pooled curve.
 
-The bisection runs in log eps (:func:`advslam.stats.bisect_eps` on u = log(eps)): the advantage is a ratio, so
+The bisection runs in log eps (:func:`advslam.report.stats.bisect_eps` on u = log(eps)): the advantage is a ratio, so
 eps* is wanted to a *relative* tolerance, and an eps* of 0.01 and one of 0.2 should be known equally well.
 Bisection points sit on a fixed dyadic grid in u, so two profiles (or front ends) searching the same attack
 share every eps they both visit, and the perturbation bank serves the second one without new gradients.
@@ -25,7 +25,7 @@ import numpy as np
 
 from advslam.errors import ConfigError, EvalError
 from advslam.slam.state import MAP_INITIALISED
-from advslam.stats import BreakPoint, bisect_eps, bootstrap_mean
+from advslam.report.stats import BreakPoint, bisect_eps, bootstrap_mean
 
 #: Tracking counts as broken when at least this fraction of the frames is LOST.
 LOST_FRACTION = 0.05
@@ -225,9 +225,9 @@ def break_point_table(seq_dir: str | Path, runs_dir: str | Path, *, frames: int 
     paired by seed. Runs live under ``runs_dir`` and are reused when their key matches; perturbations go through
     the bank, so searches that visit the same log-eps grid point share it. ``log`` gets one line per run;
     ``record`` (a list) gets each run's out_dir, code version and commit, for a notebook's provenance scrap."""
-    from advslam.experiment import run_experiment
-    from advslam.slam.pipeline import SlamConfig
-    from advslam.study import run_provenance
+    from advslam.study.experiment import run_experiment
+    from advslam.slam.config import SlamConfig
+    from advslam.study.notebook import run_provenance
 
     bad = [a for a in attacks if a not in ATTACKS]
     if bad or not attacks:

@@ -4,7 +4,7 @@ A notebook's set-up cell is ``ctx = study.setup(sequence, frames=..., ...)``: th
 short name and groundtruth, the resolved surrogate spec and where runs are cached, in one :class:`Study`.
 ``ctx.run(attacks)`` runs (or reuses) a dict of :class:`AttackConfig` on that sequence and adds the ATE
 increase over the clean run; :func:`glue_runs` glues such a table under a scrap name with the standard
-columns (:data:`GLUE_COLUMNS`), which ``advslam report`` (:mod:`advslam.report`) later pivots into the
+columns (:data:`GLUE_COLUMNS`), which ``advslam report`` (:mod:`advslam.report.build`) later pivots into the
 study's tables. The scrap names and their columns are the contract between the notebooks and the report.
 """
 
@@ -24,7 +24,7 @@ import pandas as pd
 
 from advslam.attacks.config import AttackConfig  # the notebooks' one import of it (re-exported)
 from advslam.errors import ConfigError, DataError
-from advslam.provenance import sha256_json
+from advslam.core.provenance import sha256_json
 
 # Open3D greets every Jupyter kernel that imports it with its WebVisualizer banner (a print and two C++ log
 # lines in the executed notebooks); nothing here uses the web visualizer.
@@ -49,6 +49,8 @@ SUMMARY = ("attacked_frac", "median_inliers", "mean_grey_rel_eps", "mean_linf", 
 #: The columns every run table is glued with (after the notebook's own leading columns).
 GLUE_COLUMNS = ("run", "method", "eps", "seed", "surrogate", "features", "ate_mean_origin_m", "ate_rmse_se3_m",
                 "untracked_pct", "attacked_frac", "median_inliers", "ate_increase_m", "code_version", "git_sha")
+#: Columns glued for the report's provenance check but not shown in a notebook's body (its last cell has them).
+PROVENANCE_COLUMNS = ("code_version", "git_sha", "out_dir")
 
 
 # ---- names: sequences, surrogates, detectors ---------------------------------------------------------------
@@ -61,7 +63,7 @@ def resolve_sequence(spec: str, frames: int | None = None, data_dir: str | Path 
 
         return ensure_synthetic(frames=int(frames or 300), seed=0)
     if spec in SHARED_HEADS:
-        from advslam.paths import shared_dir
+        from advslam.core.paths import shared_dir
 
         root, rel = shared_dir(), SHARED_HEADS[spec]
         if root is None or not (root / rel).is_dir():
@@ -121,7 +123,7 @@ def resolve_detector(spec: str, sequence: str) -> str:
     if sequence_name(sequence) == "synthetic":
         return "oracle"
     from advslam.detect.download import offline_alternative
-    from advslam.paths import shared_dir
+    from advslam.core.paths import shared_dir
 
     if shared_dir() is None:
         raise DataError(f"detector 'auto' on {sequence!r} needs the shared Yolo-Fastest: set ADVSLAM_SHARED, or "
@@ -154,7 +156,7 @@ def run_dir(runs_dir: str | Path, seq_dir: str | Path, attack: AttackConfig, fea
 
 
 def run_provenance(res) -> dict:
-    """Which code made a finished run (an :class:`advslam.experiment.RunResult`, perhaps from the cache): its
+    """Which code made a finished run (an :class:`advslam.study.experiment.RunResult`, perhaps from the cache): its
     code version and commit, as its ``run.json`` records them; what `advslam report --check` compares."""
     return {"code_version": res.run.get("params", {}).get("code_version"),
             "git_sha": res.run.get("provenance", {}).get("git_sha")}
@@ -165,8 +167,8 @@ def run_grid(seq_dir: str | Path, attacks: Mapping[str, AttackConfig], runs_dir:
              progress: bool = False) -> pd.DataFrame:
     """Run (or reuse) every named :class:`AttackConfig` on one sequence; one row per run with its
     parameters, SLAM metrics and attack summary."""
-    from advslam.experiment import run_experiment
-    from advslam.slam.pipeline import SlamConfig
+    from advslam.study.experiment import run_experiment
+    from advslam.slam.config import SlamConfig
 
     rows = []
     for name, attack in attacks.items():
@@ -204,7 +206,7 @@ def rate_values(rates: Iterable[Any]) -> list[float | None]:
 
 
 def trajectories(df: pd.DataFrame) -> dict[str, Path]:
-    """Run name -> its ``trajectory.txt``, for :func:`advslam.figures.trajectory_figure`."""
+    """Run name -> its ``trajectory.txt``, for :func:`advslam.report.figures.trajectory_figure`."""
     return {r.run: Path(r.out_dir) / "trajectory.txt" for r in df.itertuples()}
 
 
@@ -264,7 +266,7 @@ class Study:
     def clean_spread(self, seeds: Iterable[int], features: str | None = None) -> pd.DataFrame:
         """The clean run once per SLAM (RANSAC) seed: the run-to-run spread any attack must stand out from.
         The default seed is the grid's own baseline (same run directory, not run twice)."""
-        from advslam.slam.pipeline import SlamConfig
+        from advslam.slam.config import SlamConfig
 
         seeds = [int(s) for s in seeds]
         if not seeds:
@@ -278,9 +280,9 @@ class Study:
         :meth:`run` returned, what ``advslam report --check`` verifies."""
         import scrapbook as sb
 
-        from advslam.provenance import git_sha
-        from advslam.report_check import PROVENANCE_SCRAP
-        from advslam.runkey import code_version
+        from advslam.core.provenance import git_sha
+        from advslam.report.check import PROVENANCE_SCRAP
+        from advslam.core.runkey import code_version
 
         prov = {"git_sha": git_sha(), "code_version": code_version(), "runs": records(pd.DataFrame(self.runs))
                 if self.runs else []}
@@ -291,11 +293,11 @@ class Study:
                  sentences: Iterable[str] = ()) -> Any:
         """The closing cell: what this run shows, in sentences built from the glued numbers (``sentences``
         given by the notebook, then the findings of its run ``tables``, scrap name -> DataFrame, by the report's
-        own rule, :mod:`advslam.findings`); glues them as ``conclusion`` with the ``provenance`` scrap."""
+        own rule, :mod:`advslam.report.findings`); glues them as ``conclusion`` with the ``provenance`` scrap."""
         import scrapbook as sb
         from IPython.display import Markdown
 
-        from advslam.findings import findings
+        from advslam.report.findings import findings
 
         results = {"jobs": {notebook: {"notebook": notebook, "parameters": {"sequence": self.seq_name},
                                        "scraps": {k: records(v) for k, v in (tables or {}).items()}}}}
@@ -303,7 +305,16 @@ class Study:
         prov = self.glue_provenance()
         sb.glue("conclusion", lines)
         return Markdown("**What this run shows.**\n\n" + "\n".join(f"- {x}" for x in lines) +
-                        f"\n\n_Code version `{prov['code_version']}`, commit `{prov['git_sha']}`._")
+                        f"\n\n_Code version `{prov['code_version']}`; each run's provenance in the last cell._")
+
+    def provenance(self) -> pd.DataFrame:
+        """What the notebook's collapsed last cell shows: this kernel's commit and code version, then every run
+        :meth:`run` returned with its own and its directory (the ``provenance`` scrap, as a table)."""
+        from advslam.core.provenance import git_sha
+        from advslam.core.runkey import code_version
+
+        kernel = {"run": "(this notebook)", "code_version": code_version(), "git_sha": git_sha(), "out_dir": ""}
+        return pd.DataFrame([kernel, *self.runs]).drop_duplicates("out_dir", keep="first")
 
     def __str__(self) -> str:
         sur = f", surrogate {surrogate_name(self.surrogate)}" if self.surrogate else ""
@@ -342,12 +353,19 @@ def records(df: pd.DataFrame, columns: Iterable[str] | None = None) -> list[dict
     return [{k: _jsonable(v) for k, v in r.items()} for r in sub.to_dict(orient="records")]
 
 
+def reader_view(df: pd.DataFrame) -> pd.DataFrame:
+    """The columns a reader needs of a glued table: without :data:`PROVENANCE_COLUMNS` (the notebook's last
+    cell has them) and without columns empty on every row."""
+    shown = df.drop(columns=[c for c in PROVENANCE_COLUMNS if c in df.columns])
+    return shown.loc[:, shown.notna().any(axis=0)] if len(shown) else shown
+
+
 def glue_table(name: str, df: pd.DataFrame, columns: Iterable[str] | None = None) -> pd.DataFrame:
-    """Glue a table (as records) into the executed notebook and return it for display."""
+    """Glue a table (as records, every column) into the executed notebook and return its reader view."""
     import scrapbook as sb
 
     sb.glue(name, records(df, columns))
-    return df if columns is None else df[list(columns)]
+    return reader_view(df if columns is None else df[list(columns)])
 
 
 def glue_runs(name: str, df: pd.DataFrame, lead: Sequence[str] = ("sequence",)) -> pd.DataFrame:

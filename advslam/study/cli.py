@@ -13,16 +13,16 @@ from advslam.attacks.config import MODALITIES
 from advslam.attacks.registry import METHODS
 from advslam.attacks.schedules import SCHEDULES, SIGNALS
 from advslam.attacks.surrogates import SURROGATE_HELP
-from advslam.cliargs import add_frame_range, non_negative, positive
+from advslam.core.cliargs import add_frame_range, non_negative, positive
 from advslam.detect.loader import DETECTOR_HELP
-from advslam.jsonio import dumps
-from advslam.slam.features import FEATURES
+from advslam.core.jsonio import dumps
+from advslam.slam.cli import add_system_args, system_overrides
 
 
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("seq_dir")
-    p.add_argument("--features", default="xfeat", choices=FEATURES, help="SLAM front end (default %(default)s)")
+    add_system_args(p)
     p.add_argument("--out", required=True, help="output directory of the run (replaced whole when it holds a "
                                                 "previous run; anything else is refused)")
     add_frame_range(p)
@@ -71,10 +71,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace, attack) -> int:
-    from advslam.experiment import run_experiment
+    from advslam.study.experiment import run_experiment
 
     res = run_experiment(args.seq_dir, attack, args.out, features=args.features, max_frames=args.max_frames,
-                         start=args.start, force=args.force, progress=not args.no_progress,
+                         start=args.start, slam_overrides=system_overrides(args) or None, force=args.force, progress=not args.no_progress,
                          save_frames=getattr(args, "save_frames", False), device=getattr(args, "device", "cpu"))
     keys = ("ate_mean_origin_m", "ate_rmse_se3_m", "rpe_trans_rmse_m", "untracked_pct", "n_frames", "fps")
     print(dumps({"label": res.run["label"], "cached": res.cached,
@@ -101,7 +101,7 @@ def _baseline(args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from advslam.demo import run_demo
+    from advslam.study.demo import run_demo
 
     run_demo(frames=args.frames, out=args.out)
     return 0

@@ -16,7 +16,7 @@ import yaml
 
 from advslam.errors import DataError
 
-REFERENCE = Path(__file__).parent / "data" / "paper_reference.yaml"
+REFERENCE = Path(__file__).parents[1] / "data" / "paper_reference.yaml"
 NOT_OFFLINE, NOT_RUN, NOT_IN_STUDY = "not available offline", "not run", "not in the study"
 #: Reference table -> the metric of the run records it compares with (None: not measured by this project).
 TABLE_METRICS = {"table1_ate": "ate_mean_origin_m", "table2_untracked": "untracked_pct", "dxslam_ate": None}

@@ -18,7 +18,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from advslam.errors import ConfigError
-from advslam.provenance import umask_mode
+from advslam.core.provenance import umask_mode
 
 logger = logging.getLogger(__name__)
 

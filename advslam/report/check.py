@@ -1,7 +1,7 @@
 """``advslam report --check``: can the numbers of a report be trusted to come from one code version?
 
-Each notebook glues a ``provenance`` scrap (:meth:`advslam.study.Study.glue_provenance`): the commit and
-:func:`advslam.runkey.code_version` of the kernel that executed it, and of every SLAM run its tables read (a run
+Each notebook glues a ``provenance`` scrap (:meth:`advslam.study.notebook.Study.glue_provenance`): the commit and
+:func:`advslam.core.runkey.code_version` of the kernel that executed it, and of every SLAM run its tables read (a run
 may come from the cache, made by an earlier kernel; its ``run.json`` records both). The run records of the
 tables also carry ``code_version`` and ``git_sha``. The check fails, naming the job or run, when
 
@@ -10,7 +10,7 @@ tables also carry ``code_version`` and ``git_sha``. The check fails, naming the 
 - a commit is ``-dirty`` or ``unknown``: the batch's own (``results.json``), a kernel's or a run's (*dirty tree*).
 
 Runs made at different commits with the same code version are fine: the code version covers every source that
-decides a result (:data:`advslam.runkey.RESULT_SOURCES`), which is what the run cache keys on too.
+decides a result (:data:`advslam.core.runkey.RESULT_SOURCES`), which is what the run cache keys on too.
 """
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ def _is_clean(sha: object) -> bool:
 
 
 def check_provenance(results: dict) -> CheckResult:
-    """Check a loaded ``results.json`` (see :func:`advslam.report.load_results`); see the module docstring."""
+    """Check a loaded ``results.json`` (see :func:`advslam.report.build.load_results`); see the module docstring."""
     res = CheckResult()
     versions: dict[str, list[str]] = defaultdict(list)
     commits: dict[str, list[str]] = defaultdict(list)

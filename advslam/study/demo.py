@@ -17,11 +17,13 @@ def run_demo(frames: int = 120, out: str | Path = "reports/demo", eps: float = 0
     ``out/notebooks/00_quickstart.ipynb``, its runs and figures ``out/runs`` and ``out/figures``."""
     import scrapbook as sb
 
-    from advslam.batch import Job, run_jobs
-    from advslam.provenance import sha256_file, sha256_json
+    from advslam.batch.runner import Job, run_jobs
+    from advslam.core.provenance import sha256_file, sha256_json
 
-    root = Path(__file__).resolve().parents[1]
-    notebook = root / "notebooks" / "00_quickstart.ipynb"
+    from advslam.core.paths import CHECKOUT, NOTEBOOKS
+
+    root = CHECKOUT
+    notebook = NOTEBOOKS / "00_quickstart.ipynb"
     out = Path(out).resolve()
     params = {"sequence": "synthetic", "frames": frames, "eps": eps, "runs_dir": str(out / "runs"),
               "figures_dir": str(out / "figures")}

@@ -22,10 +22,10 @@ from functools import lru_cache
 from pathlib import Path
 
 import advslam
-from advslam.provenance import package_versions, sha256_file
+from advslam.core.provenance import package_versions, sha256_file
 
 #: Package modules whose code decides a run's numbers (paths relative to the package).
-RESULT_SOURCES = ("slam", "attacks", "detect", "data", "eval", "experiment.py", "rundir.py", "runkey.py")
+RESULT_SOURCES = ("slam", "attacks", "detect", "data", "eval", "study/experiment.py", "core/rundir.py", "core/runkey.py")
 #: Modules inside those that only present results.
 _PRESENTATION = ("cli.py", "draw.py", "download.py")
 

@@ -7,6 +7,11 @@ from pathlib import Path
 
 #: Environment variable naming the directory with offline data and models (tests, CI).
 SHARED_ENV = "ADVSLAM_SHARED"
+#: The checkout (or installed tree) the package lives in: ``notebooks/``, ``params/`` and ``reports/`` sit here.
+CHECKOUT = Path(__file__).resolve().parents[2]
+#: The package's own notebooks, which a parameter file names by stem.
+NOTEBOOKS = CHECKOUT / "notebooks"
+
 #: Environment variable overriding the cache directory (perturbation bank, detections).
 CACHE_ENV = "ADVSLAM_CACHE"
 
@@ -16,7 +21,7 @@ def shared_dir() -> Path | None:
     env = os.environ.get(SHARED_ENV)
     if env:
         return Path(env).expanduser().resolve()
-    guess = Path(__file__).resolve().parents[2] / "shared"
+    guess = CHECKOUT.parent / "shared"
     return guess if guess.is_dir() else None
 
 

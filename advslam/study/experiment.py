@@ -9,8 +9,8 @@ surrogate, schedule, modality). :func:`run_experiment` writes, into ``out_dir``:
 - ``run.json``: every parameter, the run key, summary numbers and provenance.
 
 A run whose ``run.json`` holds the same key (parameters, frame and model content, code version: see
-:mod:`advslam.runkey`) is returned as is, not redone. A run is staged in a partial directory renamed into place
-at the end (:mod:`advslam.rundir`), so an interrupted run leaves ``out_dir`` as it was.
+:mod:`advslam.core.runkey`) is returned as is, not redone. A run is staged in a partial directory renamed into place
+at the end (:mod:`advslam.core.rundir`), so an interrupted run leaves ``out_dir`` as it was.
 """
 
 from __future__ import annotations
@@ -28,9 +28,9 @@ import numpy as np
 
 from advslam.attacks.config import AttackConfig
 from advslam.data.tum import Frame, TumSequence
-from advslam.provenance import atomic_write_json, provenance, sha256_json
-from advslam.rundir import check_output_dir, staged
-from advslam.runkey import code_version, frames_sha256, spec_sha256
+from advslam.core.provenance import atomic_write_json, provenance, sha256_json
+from advslam.core.rundir import check_output_dir, staged
+from advslam.core.runkey import code_version, frames_sha256, spec_sha256
 
 __all__ = ["AttackConfig", "RunResult", "run_experiment", "run_params", "summarize"]
 
@@ -83,7 +83,8 @@ def run_experiment(seq_dir: str | Path, attack: AttackConfig, out_dir: str | Pat
     """
     from advslam.attacks.perturber import Perturber
     from advslam.attacks.schedules import make_schedule
-    from advslam.slam.pipeline import SlamConfig, track
+    from advslam.slam.config import SlamConfig
+    from advslam.slam.system import track
     from advslam.slam.run import FrameLog, slam_metrics, write_outputs
 
     out_dir = Path(out_dir)

@@ -1,21 +1,9 @@
 """Batch runs: every (notebook, parameters) job of a parameter file, executed by papermill as Dask tasks.
 
-A parameter file (``params/*.yaml``) is::
-
-    description: free text
-    notebooks: notebooks          # where the notebooks live (default: notebooks/ beside params/)
-    download: [fr1_desk, ...]     # TUM sequences ``--download`` fetches into data/ first (optional)
-    defaults: {frames: 150, ...}  # given to every job whose notebook declares that parameter
-    jobs:
-      - notebook: 02_all_frames
-        name: 02_all_frames_fr1_desk   # optional; default: the notebook name (+ "_2", ... if repeated)
-        parameters: {sequence: fr1_desk}
-
-Every parameter must be declared in the notebook's ``parameters`` cell (papermill's ``inspect_notebook``),
-so a misspelt key is a :class:`ConfigError` before anything runs. Each job's executed notebook lands in
-``<out>/notebooks/<name>.ipynb`` with the hash of (notebook source, parameters, package version) in its
+The parameter file is read and checked by :mod:`advslam.batch.params` before any job runs. Each job's
+executed notebook lands in ``<out>/notebooks/<name>.ipynb`` with the hash of (notebook source, parameters, package version) in its
 metadata: a job whose executed notebook exists with the same hash is skipped, so an interrupted batch resumes
-where it stopped, while a change to the package's code (:func:`advslam.runkey.package_version`: every module,
+where it stopped, while a change to the package's code (:func:`advslam.core.runkey.package_version`: every module,
 comments and docstrings aside, and the numerical libraries' versions) executes every job again instead of
 keeping notebooks whose numbers the new code would not give. Notebooks are executed into a temporary name
 and renamed on success, so a crash never leaves a half-written notebook under the final name (a failed one is
@@ -41,20 +29,16 @@ import re
 import time
 import traceback
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from advslam.errors import ConfigError
-from advslam.provenance import atomic_write_json, atomic_write_text, git_sha, provenance, sha256_file, sha256_json
-from advslam.runkey import package_version
+from advslam.core.provenance import atomic_write_json, atomic_write_text, git_sha, provenance, sha256_file
+from advslam.batch.params import Job, load_config
 
 logger = logging.getLogger(__name__)
 
-TOP_KEYS = {"description", "notebooks", "download", "defaults", "jobs"}
-JOB_KEYS = {"notebook", "name", "parameters"}
 KERNEL = "python3"
 #: Key of this package's block in an executed notebook's metadata.
 META_KEY = "advslam"
@@ -74,29 +58,6 @@ LOST_WORKER_TIMEOUT_S = 86400.0
 
 
 @dataclass
-class Job:
-    """One notebook execution."""
-
-    name: str
-    notebook: Path
-    parameters: dict[str, Any]
-    key: str = ""  #: sha256 of (notebook source, parameters, package version)
-
-    def output(self, out: Path) -> Path:
-        return Path(out) / "notebooks" / f"{self.name}.ipynb"
-
-
-@dataclass
-class BatchConfig:
-    path: Path
-    description: str
-    notebooks_dir: Path
-    download: list[str]
-    defaults: dict[str, Any]
-    jobs: list[Job] = field(default_factory=list)
-
-
-@dataclass
 class JobResult:
     name: str
     status: str  #: "done", "skipped" or "failed"
@@ -104,94 +65,6 @@ class JobResult:
     seconds: float = 0.0
     error: str | None = None
     retries: int = 0  #: attempts that died with their worker before this one
-
-
-def notebook_parameters(path: Path) -> dict[str, Any]:
-    """The parameters a notebook declares in its ``parameters`` cell (name -> papermill's description)."""
-    import papermill
-
-    try:
-        return dict(papermill.inspect_notebook(str(path)))
-    except Exception as exc:  # papermill raises bare ValueError/JSON errors for unreadable notebooks
-        raise ConfigError(f"{path}: cannot read its parameters cell ({exc})") from exc
-
-
-def load_config(path: str | Path, out: str | Path = "reports") -> BatchConfig:
-    """Read and validate a parameter file; jobs get their defaults, automatic parameters and hashes."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"parameter file {path} not found (see params/*.yaml)")
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc})") from exc
-    if not isinstance(doc, dict):
-        raise ConfigError(f"{path}: expected a mapping with 'jobs' (and optional 'defaults'), got "
-                          f"{type(doc).__name__}")
-    unknown = set(doc) - TOP_KEYS
-    if unknown:
-        raise ConfigError(f"{path}: unknown top-level key(s) {sorted(unknown)}; allowed: {sorted(TOP_KEYS)}")
-    nb_dir = Path(doc.get("notebooks") or path.resolve().parent.parent / "notebooks")
-    if not nb_dir.is_absolute():
-        nb_dir = (path.resolve().parent.parent / nb_dir).resolve()
-    defaults = doc.get("defaults") or {}
-    if not isinstance(defaults, dict):
-        raise ConfigError(f"{path}: 'defaults' must be a mapping of parameter -> value")
-    download = doc.get("download") or []
-    if not isinstance(download, list) or not all(isinstance(s, str) for s in download):
-        raise ConfigError(f"{path}: 'download' must be a list of TUM sequence names (e.g. fr1_desk)")
-    jobs_doc = doc.get("jobs")
-    if not isinstance(jobs_doc, list) or not jobs_doc:
-        raise ConfigError(f"{path}: 'jobs' must be a non-empty list of {{notebook, parameters}} entries")
-
-    cfg = BatchConfig(path, str(doc.get("description", "")), nb_dir, download, defaults)
-    code = package_version()
-    available = sorted(p.stem for p in nb_dir.glob("*.ipynb"))
-    declared_cache: dict[str, dict] = {}
-    used_defaults: set[str] = set()
-    names: dict[str, int] = {}
-    for i, job in enumerate(jobs_doc):
-        where = f"{path}: jobs[{i}]"
-        if not isinstance(job, dict):
-            raise ConfigError(f"{where}: expected a mapping with 'notebook' and 'parameters'")
-        bad = set(job) - JOB_KEYS
-        if bad:
-            raise ConfigError(f"{where}: unknown key(s) {sorted(bad)}; allowed: {sorted(JOB_KEYS)}")
-        nb = job.get("notebook")
-        if not isinstance(nb, str) or not nb:
-            raise ConfigError(f"{where}: 'notebook' is missing")
-        stem = Path(nb).stem
-        nb_path = nb_dir / f"{stem}.ipynb"
-        if not nb_path.is_file():
-            raise ConfigError(f"{where}: unknown notebook {nb!r}; available in {nb_dir}: {available}")
-        if stem not in declared_cache:
-            declared_cache[stem] = notebook_parameters(nb_path)
-        declared = declared_cache[stem]
-        params = job.get("parameters") or {}
-        if not isinstance(params, dict):
-            raise ConfigError(f"{where}: 'parameters' must be a mapping")
-        bad = set(params) - set(declared)
-        if bad:
-            raise ConfigError(f"{where}: notebook {stem} has no parameter(s) {sorted(bad)}; "
-                              f"its parameters cell declares {sorted(declared)}")
-        name = str(job.get("name") or stem)
-        names[name] = names.get(name, 0) + 1
-        if names[name] > 1:
-            if job.get("name"):
-                raise ConfigError(f"{where}: job name {name!r} is used twice")
-            name = f"{name}_{names[name]}"
-        merged = {k: v for k, v in defaults.items() if k in declared}
-        used_defaults |= set(merged)
-        merged.update(params)
-        auto = {"figures_dir": str(Path(out) / "figures" / name), "runs_dir": str(Path(out) / "runs")}
-        merged.update({k: v for k, v in auto.items() if k in declared and k not in merged})
-        key = sha256_json({"notebook": sha256_file(nb_path), "parameters": merged, "code": code})
-        cfg.jobs.append(Job(name, nb_path, merged, key))
-    unused = set(defaults) - used_defaults
-    if unused:
-        raise ConfigError(f"{path}: default(s) {sorted(unused)} are declared by none of the jobs' notebooks "
-                          "(misspelt?)")
-    return cfg
 
 
 def finished_key(path: Path) -> str | None:
@@ -534,13 +407,14 @@ def archive_batch_record(out: Path) -> Path | None:
 def run_batch(params: str | Path, out: str | Path = "reports", *, scheduler: str | None = None,
               workers: int = 1, download: bool = False, data_dir: str | Path = "data", force: bool = False,
               progress: bool = True, only: Iterable[str] | None = None, cwd: str | Path | None = None,
+              notebooks: str | Path | None = None,
               connect_timeout: float = CONNECT_TIMEOUT_S,
               no_workers_timeout: float | None = NO_WORKERS_TIMEOUT_S) -> list[JobResult]:
     """``advslam batch``: validate, (download), execute the jobs, collect the scraps; returns the results.
     Notebooks run in ``cwd`` (default: the current directory), which relative parameters refer to. The
     results of the jobs that finished are written however the batch ends."""
     check_options(out, workers)
-    cfg = load_config(params, out)
+    cfg = load_config(params, out, notebooks)
     jobs = cfg.jobs
     if only:
         wanted = set(only)

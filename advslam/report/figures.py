@@ -338,7 +338,7 @@ def margin_curve_figure(curves: pd.DataFrame, gates: Mapping[str, int], title: s
 def ratio_to_control_figure(summary: pd.DataFrame, gate_ratio: float | None = None, goal_ratio: float | None = None,
                             title: str = "") -> plt.Figure:
     """Horizontal bars: each attack's median PnP inliers as a fraction of the control's (``ratio_mean``, with
-    its CI ``ratio_ci_low``/``ratio_ci_high`` as whiskers; :func:`advslam.whitebox.summarize`), strongest on top;
+    its CI ``ratio_ci_low``/``ratio_ci_high`` as whiskers; :func:`advslam.study.whitebox.summarize`), strongest on top;
     vertical lines at the LOST gate's ratio (inliers below which a frame is LOST) and at the goal."""
     s = summary.iloc[::-1]  # barh draws bottom-up: the strongest (first) row on top
     y = np.arange(len(s))
