@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+
 import shutil
 from pathlib import Path
 
@@ -122,14 +124,20 @@ def test_wrong_depth_bit_depth(tiny_seq):
         TumSequence(tiny_seq)[0]
 
 
-def test_unsorted_and_duplicate_timestamps(tiny_seq):
+def test_unsorted_and_repeated_timestamps(tiny_seq, caplog):
     lines = (tiny_seq / "rgb.txt").read_text().splitlines()
     (tiny_seq / "rgb.txt").write_text("\n".join([lines[0], lines[2], lines[1]] + lines[3:]) + "\n")
     with pytest.raises(DataError, match=r"rgb\.txt:3: unsorted timestamp"):
         TumSequence(tiny_seq)
+    # a repeated stamp (as the official fr2 files have): accepted, the later row kept, one warning
     (tiny_seq / "rgb.txt").write_text("\n".join([lines[0], lines[1], lines[1]] + lines[3:]) + "\n")
-    with pytest.raises(DataError, match=r"rgb\.txt:3: duplicate timestamp"):
-        TumSequence(tiny_seq)
+    with caplog.at_level(logging.WARNING, logger="advslam.data.tum"):
+        seq = TumSequence(tiny_seq)
+    assert len(seq) == len([ln for ln in lines if not ln.startswith("#")]) - 1  # line 2 dropped, 1 repeated
+    assert [r.getMessage() for r in caplog.records if "repeat" in r.getMessage()] == [
+        f"{tiny_seq / 'rgb.txt'}: 1 timestamp(s) repeat the line before (first at line 3); accepted as TUM's "
+        "tools and evo accept them: a sequence keeps the later row (TUM's associate.py), an evaluation gives evo "
+        "every row"]
 
 
 def test_no_pair_within_tolerance(tiny_seq):
@@ -178,3 +186,12 @@ def test_non_finite_or_zero_quaternion_groundtruth(tiny_seq, values, match):
 def test_negative_or_fractional_frame_ranges_are_rejected(xyz_head, kw, match):
     with pytest.raises(DataError, match=match):
         TumSequence(xyz_head, **kw)
+
+
+def test_a_bad_camera_json_is_one_line_naming_it(tiny_seq):
+    (tiny_seq / "camera.json").write_text('{"name": "k", "fx": 500, "fy": 500, "cx": 320, "focal": 1}')
+    with pytest.raises(DataError, match=r"camera\.json: missing field\(s\) \['cy'\]; unknown field\(s\) \['focal'\]"):
+        TumSequence(tiny_seq)
+    (tiny_seq / "camera.json").write_text('{"name": "k", ')
+    with pytest.raises(DataError, match=r"camera\.json: not valid JSON"):
+        TumSequence(tiny_seq)

@@ -44,7 +44,19 @@ class Camera:
                 "depth_factor": self.depth_factor, **({"readout_s": self.readout_s} if self.readout_s else {})}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Camera":
+    def from_dict(cls, d: dict, source: str = "camera") -> "Camera":
+        """A camera from its fields (a sequence's ``camera.json``); ``source`` names it in errors."""
+        import dataclasses
+
+        if not isinstance(d, dict):
+            raise DataError(f"{source}: expected a JSON object of camera fields, got {type(d).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        missing = sorted({"name", "fx", "fy", "cx", "cy"} - set(d))
+        unknown = sorted(set(d) - known)
+        problems = ([f"missing field(s) {missing}"] if missing else []) + \
+            ([f"unknown field(s) {unknown}"] if unknown else [])
+        if problems:
+            raise DataError(f"{source}: {'; '.join(problems)}; a camera has {sorted(known)}")
         d = dict(d)
         d["dist"] = tuple(d.get("dist", (0.0,) * 5))
         return cls(**d)

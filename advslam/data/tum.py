@@ -55,14 +55,32 @@ class Frame:
         return Frame(**d)
 
 
-def _read_list(path: Path, n_values: int | None) -> list[tuple[int, float, list[str]]]:
-    """Parse a TUM list file into ``(line_no, timestamp, fields)``, checking order and shape."""
+#: How a repeated timestamp is resolved: ``later``, the later row wins (TUM's associate.py and evaluate_ate.py
+#: read a list into a dictionary); ``all``, every row is kept in order (evo reads every row; its association
+#: then picks among the repeats by nearest stamp).
+REPEATS = ("later", "all")
+_WARNED: set[tuple[str, int]] = set()  # (file, repeats) already warned about in this process
+
+
+def _read_list(path: Path, n_values: int | None, repeats: str = "later") -> list[tuple[int, float, list[str]]]:
+    """Parse a TUM list file into ``(line_no, timestamp, fields)``: the one reading rule for ``rgb.txt``,
+    ``depth.txt``, ``groundtruth.txt`` and trajectory estimates, which accepts what TUM's tools and evo accept
+    on real files and refuses what is broken with one line naming ``file:line`` and the value.
+
+    Accepted: ``#`` comment lines anywhere (indented too), blank lines, CRLF endings, a UTF-8 byte-order mark,
+    a missing final newline, spaces, tabs or commas between fields in any number, stamps in scientific
+    notation; a timestamp equal to the one before (the official fr2 groundtruth files repeat stamps, e.g.
+    fr2_desk's lines 10862-10863), resolved by ``repeats`` (:data:`REPEATS`) with one warning naming the file,
+    how many stamps repeat and the first line. Refused: a timestamp that is not a finite number or goes back in
+    time (an unsorted file), a line with the wrong number of fields, a file with no entries."""
+    if repeats not in REPEATS:
+        raise ValueError(f"repeats={repeats!r}; choose one of {REPEATS}")
     if not path.is_file():
         raise DataError(f"{path}: file not found; a TUM sequence directory needs rgb.txt, depth.txt "
                         "(and groundtruth.txt for evaluation) - download it with `advslam download`")
     rows: list[tuple[int, float, list[str]]] = []
-    prev: tuple[int, float] | None = None
-    for no, line in enumerate(path.read_text().splitlines(), start=1):
+    repeated: list[int] = []
+    for no, line in enumerate(path.read_text(encoding="utf-8-sig").splitlines(), start=1):
         line = line.strip()
         if not line or line.startswith("#"):
             continue
@@ -71,6 +89,8 @@ def _read_list(path: Path, n_values: int | None) -> list[tuple[int, float, list[
             ts = float(fields[0])
         except ValueError:
             raise DataError(f"{path}:{no}: timestamp {fields[0]!r} is not a number") from None
+        if not np.isfinite(ts):
+            raise DataError(f"{path}:{no}: timestamp {fields[0]!r} is not a finite number")
         rest = fields[1:]
         if n_values is None and len(rest) != 1:
             raise DataError(f"{path}:{no}: expected 'timestamp filename', got {line!r}")
@@ -82,14 +102,22 @@ def _read_list(path: Path, n_values: int | None) -> list[tuple[int, float, list[
                 [float(v) for v in rest]
             except ValueError:
                 raise DataError(f"{path}:{no}: non-numeric value in {line!r}") from None
-        if prev is not None and ts <= prev[1]:
-            kind = "duplicate" if ts == prev[1] else "unsorted"
-            raise DataError(f"{path}:{no}: {kind} timestamp {ts:.6f} (line {prev[0]} has {prev[1]:.6f}); "
-                            "TUM list files must be strictly increasing - sort the file and drop duplicates")
-        prev = (no, ts)
+        if rows and ts < rows[-1][1]:
+            raise DataError(f"{path}:{no}: unsorted timestamp {ts:.6f} goes back in time (line {rows[-1][0]} has "
+                            f"{rows[-1][1]:.6f}); TUM list files are in time order - sort the file")
+        if rows and ts == rows[-1][1]:
+            repeated.append(no)
+            if repeats == "later":
+                rows[-1] = (no, ts, rest)
+                continue
         rows.append((no, ts, rest))
     if not rows:
         raise DataError(f"{path}: no entries (only comments or blank lines)")
+    if repeated and (str(path.resolve()), len(repeated)) not in _WARNED:
+        _WARNED.add((str(path.resolve()), len(repeated)))  # once per file and process: a run reads it twice
+        logger.warning("%s: %d timestamp(s) repeat the line before (first at line %d); accepted as TUM's tools "
+                       "and evo accept them: a sequence keeps the later row (TUM's associate.py), an evaluation "
+                       "gives evo every row", path, len(repeated), repeated[0])
     return rows
 
 
@@ -130,12 +158,15 @@ def associate(a: np.ndarray, b: np.ndarray, max_difference: float = MAX_DIFFEREN
 MIN_QUATERNION_NORM = 1e-6
 
 
-def read_pose_file(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def read_pose_file(path: str | Path, repeats: str = "later") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Line numbers (N,), timestamps (N,) and ``tx ty tz qx qy qz qw`` rows (N, 7) of a TUM trajectory file
-    (groundtruth or an estimate): strictly increasing timestamps, finite values and non-zero quaternions, else
-    a :class:`DataError` naming the line (scipy and evo would fail much later, inside Slerp or an SVD)."""
+    (groundtruth or an estimate), read by :func:`_read_list`'s rule (``repeats``: how a repeated timestamp is
+    resolved): at least two poses, finite values and non-zero quaternions, else a :class:`DataError` naming
+    the line (scipy and evo would fail much later, inside Slerp or an SVD)."""
     path = Path(path)
-    rows = _read_list(path, n_values=7)
+    rows = _read_list(path, n_values=7, repeats=repeats)
+    if len(rows) < 2:
+        raise DataError(f"{path}: {len(rows)} pose(s); a trajectory needs at least two")
     lines = np.array([r[0] for r in rows])
     ts = np.array([r[1] for r in rows])
     vals = np.array([[float(v) for v in r[2]] for r in rows])
@@ -152,7 +183,7 @@ def read_pose_file(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 def read_groundtruth(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """Timestamps (N,) and ``tx ty tz qx qy qz qw`` rows (N, 7) of a TUM trajectory file, checked as
-    :func:`read_pose_file` checks them."""
+    :func:`read_pose_file` checks them, one pose per timestamp (a repeated one: the later row)."""
     _, ts, vals = read_pose_file(path)
     return ts, vals
 
@@ -248,7 +279,11 @@ class TumSequence(Sequence[Frame]):
             return camera_for(camera)
         cj = self.root / "camera.json"
         if cj.is_file():
-            return Camera.from_dict(json.loads(cj.read_text()))
+            try:
+                doc = json.loads(cj.read_text(encoding="utf-8-sig"))
+            except ValueError as exc:
+                raise DataError(f"{cj}: not valid JSON ({exc})") from None
+            return Camera.from_dict(doc, source=str(cj))
         return camera_for(self.root.resolve().name)
 
     @property

@@ -39,7 +39,7 @@ def read_names(path: Path, n_classes: int | None = None) -> list[str]:
     """Class names, one per line (darknet's ``coco.names``)."""
     _need_file(path, "class names file", "put coco.names beside the weights (`advslam download-model yolov4` "
                "fetches it)")
-    names = [ln.strip() for ln in path.read_text().splitlines() if ln.strip()]
+    names = [ln.strip() for ln in path.read_text(encoding="utf-8-sig").splitlines() if ln.strip()]
     if n_classes is not None and len(names) != n_classes:
         raise DetectError(f"{path}: {len(names)} class names, but the model predicts {n_classes} classes")
     return names

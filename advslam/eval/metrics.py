@@ -18,9 +18,11 @@ Keys (stable, used by the CLI, JSON outputs and reports):
   tracker's state), hence the few lines here;
 - ``n_frames``: frames evaluated (estimate poses associated to groundtruth).
 
-Both trajectory files are checked like the TUM reader checks groundtruth (sorted timestamps, finite values,
-non-zero quaternions), and a ``frames.csv`` must describe the same frames as the estimate: an error names the
-file and line instead of a different ATE or a traceback from inside evo.
+Both trajectory files are read by the TUM reader's one rule (:func:`advslam.data.tum._read_list`: comments,
+CRLF, any whitespace accepted; time order, finite values and non-zero quaternions checked; a repeated
+timestamp, as the official fr2 groundtruth files have, kept with every row, as evo keeps it), and a
+``frames.csv`` must describe the same frames as the estimate: an error names the file and line instead of a
+different ATE or a traceback from inside evo.
 """
 
 from __future__ import annotations
@@ -60,14 +62,15 @@ def _read_checked(path: str | Path) -> tuple[PoseTrajectory3D, np.ndarray]:
     if not path.is_file():
         raise EvalError(f"{path}: trajectory file not found")
     try:
-        lines, _, _ = read_pose_file(path)
+        lines, ts, vals = read_pose_file(path, repeats="all")
     except DataError as exc:
         raise EvalError(f"not a TUM trajectory: {exc}") from exc
-    try:
-        return file_interface.read_tum_trajectory_file(str(path)), lines
-    except Exception as exc:  # evo raises its own FileInterfaceException and numpy errors
-        raise EvalError(f"{path}: not a TUM trajectory (timestamp tx ty tz qx qy qz qw per line, "
-                        f"space-separated): {exc}") from exc
+    # The trajectory evo's own reader builds (file_interface.read_tum_trajectory_file: the same rows, floats
+    # parsed the same way, quaternions rolled to w first), from rows read by the TUM reader's rule: evo's csv
+    # reader refuses real files' shapes it accepts (two spaces between fields, an indented comment).
+    traj = PoseTrajectory3D(vals[:, :3], np.roll(vals[:, 3:7], 1, axis=1), ts,
+                            name=file_interface.name_from_file(str(path)))
+    return traj, lines
 
 
 def read_tum(path: str | Path) -> PoseTrajectory3D:
