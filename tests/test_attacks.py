@@ -358,11 +358,12 @@ def test_target_labels_skip_background():
     assert min(target_label(1000, 5, i) for i in range(3000)) == 0
 
 
-def test_image_distance_reports_ssim_from_scikit_image():
+def test_image_distance_reports_scikit_images_ssim(xyz_head):
     import cv2
     from skimage.metrics import structural_similarity
 
     from advslam.attacks.apply import image_distance
+    from advslam.data.tum import TumSequence
 
     rng = np.random.default_rng(3)
     clean = rng.integers(0, 256, size=(48, 64, 3), dtype=np.uint8)
@@ -370,5 +371,13 @@ def test_image_distance_reports_ssim_from_scikit_image():
     same, moved = image_distance(clean, clean), image_distance(clean, adv)
     assert same["ssim"] == 1.0 and same["psnr_db"] == float("inf")
     grey = [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in (clean, adv)]
-    assert moved["ssim"] == structural_similarity(*grey, data_range=255) < 1.0
+    assert moved["ssim"] == pytest.approx(structural_similarity(*grey, data_range=255), abs=1e-6)
+    assert moved["ssim"] < 1.0
+    # on real frames, at the study's smallest and largest budgets: scikit-image's number to 1e-6
+    for frame in TumSequence(xyz_head, max_frames=2):
+        for eps in (0.005, 0.3):
+            adv = apply_perturbation(frame.rgb, sign_noise(480, 640, eps, seed=frame.index, channels="shared"))
+            grey = [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in (frame.rgb, adv)]
+            assert image_distance(frame.rgb, adv)["ssim"] == pytest.approx(
+                structural_similarity(*grey, data_range=255), abs=1e-6)
     assert moved["linf"] <= 0.05 + 0.5 / 255 + 1e-9

@@ -357,3 +357,23 @@ def test_bad_batch_options_are_rejected(tmp_path: Path, nb_dir: Path, capsys) ->
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(blocker) in err[0] and "directory" in err[0]
     assert not (tmp_path / "out").exists()
+
+
+def test_a_parameter_file_outside_the_checkout_finds_the_packages_notebooks_and_checks_types(tmp_path: Path):
+    from advslam.core.paths import NOTEBOOKS
+    from advslam.errors import ConfigError
+
+    params = tmp_path / "exp" / "my.yaml"
+    params.parent.mkdir()
+    params.write_text("jobs:\n  - notebook: 02_all_frames\n    parameters: {frames: 20, eps_list: [0.1, 1]}\n")
+    cfg = load_config(params, tmp_path / "out")
+    assert cfg.notebooks_dir == NOTEBOOKS and cfg.jobs[0].notebook == NOTEBOOKS / "02_all_frames.ipynb"
+    params.write_text("jobs:\n  - notebook: 02_all_frames\n    parameters: {frames: ten}\n")
+    with pytest.raises(ConfigError, match=r"my\.yaml: jobs\[0\] \(02_all_frames, parameters\): parameter frames = "
+                                          r"'ten' is not Optional\[int\]"):
+        load_config(params, tmp_path / "out")
+    params.write_text("defaults: {eps_list: [0.1, x]}\njobs:\n  - notebook: 02_all_frames\n")
+    with pytest.raises(ConfigError, match=r"\(02_all_frames, defaults\): parameter eps_list\[1\] = .* is not list"):
+        load_config(params, tmp_path / "out")
+    with pytest.raises(ConfigError, match="notebook directory .* does not exist"):
+        load_config(params, tmp_path / "out", notebooks=tmp_path / "nowhere")

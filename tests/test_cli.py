@@ -42,3 +42,17 @@ def test_programming_errors_are_not_swallowed(monkeypatch):
     monkeypatch.setattr(download, "download_tum", bug)
     with pytest.raises(ZeroDivisionError):
         main(["download", "fr1_xyz"])
+
+
+def test_the_options_that_select_the_attacked_system_are_one_group_of_slam_baseline_and_attack():
+    from advslam.cli import build_parser
+    from advslam.slam.cli import system_overrides
+
+    parser = build_parser()
+    extra = {"attack": ["--method", "noise", "--eps", "0.1"]}
+    for command in ("slam", "baseline", "attack"):
+        args = parser.parse_args([command, "seq", "--out", "o", *extra.get(command, []), "--features", "orb",
+                                  "--profile", "orbslam2", "--global-shutter"])
+        assert args.features == "orb" and system_overrides(args) == {"profile": "orbslam2", "rolling_shutter": False}
+        defaults = parser.parse_args([command, "seq", "--out", "o", *extra.get(command, [])])
+        assert system_overrides(defaults) == {}  # a default run keeps the run key it had before the options

@@ -281,3 +281,21 @@ def test_every_model_file_of_a_nested_spec_is_in_the_run_key(tmp_path):
     before = spec_sha256(f"midlayer:tflite:{b}@ops.3")
     b.write_bytes(b"B")
     assert spec_sha256(f"midlayer:tflite:{b}@ops.3") != before
+
+
+def test_the_front_end_a_frame_ahead_gives_the_same_run_and_a_reacting_schedule_refuses_it(xyz_head, tmp_path):
+    """An attacked run with its front end a frame ahead (the default where the schedule allows it) has the
+    serial run's records and trajectory bit for bit; the time schedule, which reacts to each record, refuses it."""
+    import pandas as pd
+
+    attack = AttackConfig(method="noise", eps=0.1, channels="shared", seed=2)
+    runs = {p: run_experiment(xyz_head, attack, tmp_path / str(p), force=True, prefetch=p, **FAST).out_dir
+            for p in (True, False)}
+    frames = {p: pd.read_csv(d / "frames.csv").filter(regex="^(?!t_)") for p, d in runs.items()}  # not timings
+    pd.testing.assert_frame_equal(frames[True], frames[False])
+    assert (runs[True] / "trajectory.txt").read_bytes() == (runs[False] / "trajectory.txt").read_bytes()
+    assert "t_attack_s" in pd.read_csv(runs[True] / "attack.csv")
+    with pytest.raises(ConfigError, match="reacts to each frame's record"):
+        run_experiment(xyz_head, AttackConfig(method="noise", eps=0.1, schedule="time"), tmp_path / "time",
+                       prefetch=True, **FAST)
+    assert not (tmp_path / "time").exists()

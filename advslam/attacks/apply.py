@@ -73,15 +73,39 @@ def perturbation_stats(delta: np.ndarray, eps: float | None = None, clean: np.nd
     return out
 
 
+#: SSIM's window and constants: scikit-image's ``structural_similarity`` defaults (Wang et al.'s 7x7 uniform
+#: window with the sample covariance, K1 = 0.01, K2 = 0.03).
+SSIM_WIN, SSIM_K1, SSIM_K2 = 7, 0.01, 0.03
+
+
+def ssim_grey(g0: np.ndarray, g1: np.ndarray, data_range: float = 255.0) -> float:
+    """Mean SSIM of two uint8 grey images, as ``skimage.metrics.structural_similarity(g0, g1,
+    data_range=255)`` computes it (to 1e-6; tested): the same window, covariance and border crop, with OpenCV's
+    float32 box filter instead of scipy's float64 one, because per attacked frame scikit-image took 39 ms, a
+    third of the XFeat front end's frame (this: 12 ms; ``benchmarks/attack_cost.py``)."""
+    x, y = g0.astype(np.float32), g1.astype(np.float32)
+
+    def box(a: np.ndarray) -> np.ndarray:
+        return cv2.boxFilter(a, cv2.CV_32F, (SSIM_WIN, SSIM_WIN), normalize=True, borderType=cv2.BORDER_REFLECT)
+
+    ux, uy = box(x), box(y)
+    uxx, uyy, uxy = box(x * x), box(y * y), box(x * y)
+    n = SSIM_WIN * SSIM_WIN
+    cov = np.float32(n / (n - 1))  # the sample covariance
+    vx, vy, vxy = cov * (uxx - ux * ux), cov * (uyy - uy * uy), cov * (uxy - ux * uy)
+    c1, c2 = np.float32((SSIM_K1 * data_range) ** 2), np.float32((SSIM_K2 * data_range) ** 2)
+    s = ((2 * ux * uy + c1) * (2 * vxy + c2)) / ((ux * ux + uy * uy + c1) * (vx + vy + c2))
+    p = (SSIM_WIN - 1) // 2  # the pixels whose window lies inside the image, as scikit-image crops
+    return float(s[p:-p, p:-p].mean(dtype=np.float64))
+
+
 def image_distance(clean: np.ndarray, adv: np.ndarray) -> dict:
     """How perceptible the attack is: L-inf, L2 (image units in [0, 1]), PSNR (dB) of the frame SLAM sees
-    against the clean one, and SSIM (scikit-image) on the BT.601 grey images, as Wang et al. define it on
-    luminance (1 = identical)."""
-    from skimage.metrics import structural_similarity
-
+    against the clean one, and SSIM (:func:`ssim_grey`, scikit-image's) on the BT.601 grey images, as Wang et
+    al. define it on luminance (1 = identical)."""
     d = adv.astype(np.float64) / 255.0 - clean.astype(np.float64) / 255.0
     mse = float(np.mean(d * d))
     g0, g1 = (cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in (clean, adv))
     return {"linf": float(np.abs(d).max()), "l2": float(np.sqrt(np.sum(d * d))),
             "psnr_db": float(10 * np.log10(1.0 / mse)) if mse > 0 else float("inf"),
-            "ssim": float(structural_similarity(g0, g1, data_range=255))}
+            "ssim": ssim_grey(g0, g1)}

@@ -24,6 +24,7 @@ import json
 import logging
 import os
 import tempfile
+import time
 import zipfile
 from collections import Counter
 from collections.abc import Iterable, Iterator
@@ -96,7 +97,7 @@ class PerturbationBank:
         self.surrogate_key = surrogate.cache_key()
         root = Path(cache_root) if cache_root is not None else cache_dir() / "bank"
         self.root = root / self.surrogate_key[:24]
-        self.stats: Counter = Counter(gradients=0, hits=0, computed=0, corrupt=0)
+        self.stats: Counter = Counter(gradients=0, hits=0, computed=0, corrupt=0, gradient_s=0.0)
 
     # ---- public API --------------------------------------------------------------------------------
 
@@ -266,6 +267,7 @@ class PerturbationBank:
 
     def _compute(self, reqs: list[_Request], options: dict) -> list[dict]:
         """Run one batch through the surrogate, store every entry, return the payloads."""
+        t0 = time.perf_counter()
         r0 = reqs[0]
         attack = make_attack(self.surrogate, r0.method, r0.eps, **options)
         x = to_tensor(np.stack([r.rgb for r in reqs]), self.device)
@@ -280,6 +282,7 @@ class PerturbationBank:
             delta = attack.perturbation(x, target, gens).permute(0, 2, 3, 1).cpu().numpy()
             payloads = [{"delta16": d.astype(np.float16)} for d in delta]
         self.stats["gradients"] += attack.n_gradients
+        self.stats["gradient_s"] += time.perf_counter() - t0
         for req, payload in zip(reqs, payloads):
             self._store(req, payload)
             self.stats["computed"] += 1

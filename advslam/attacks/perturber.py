@@ -7,6 +7,7 @@ surrogate, so both kinds of perturbation are made in one place.
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
@@ -45,7 +46,14 @@ class Perturber:
         return source(image, a.method, a.eps, targeted=a.targeted, frame_index=index, seed=a.seed,
                       **self._options)
 
+    @property
+    def gradient_s(self) -> float:
+        """Seconds this run's bank spent in the surrogate (forward and backward passes)."""
+        return float(self.bank.stats["gradient_s"]) if self.bank is not None else 0.0
+
     def __call__(self, frame: Frame, mask: np.ndarray | None) -> tuple[Frame, dict]:
+        """The attacked frame and its statistics; ``t_attack_s`` is the wall time it took (gradient included)."""
+        t0 = time.perf_counter()
         a = self.attack
         rgb, depth = frame.rgb, frame.depth
         stats: dict[str, Any] = {}
@@ -62,4 +70,5 @@ class Perturber:
             depth, dstats = attack_depth(frame.depth, lambda img: self.delta(img, frame.index), a.eps, mask,
                                          sigma_k=a.depth_sigma)
             stats.update({f"depth_{k}": v for k, v in dstats.items()})
+        stats["t_attack_s"] = time.perf_counter() - t0
         return frame.replace(rgb=rgb, depth=depth), stats

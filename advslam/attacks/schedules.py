@@ -52,6 +52,9 @@ class Schedule:
     """Base schedule: subclasses implement :meth:`_decide`; :meth:`decide` keeps ``attacked``."""
 
     name: str = "base"
+    #: decides frame i from SLAM's record of frame i-1 (:meth:`observe`): the run must then not read frame i
+    #: before frame i-1 is tracked, so its front end cannot run a frame ahead (``track(..., prefetch=False)``)
+    reacts: bool = False
 
     def __init__(self) -> None:
         self.attacked: list[int] = []
@@ -151,6 +154,7 @@ class TimeAdaptive(Schedule):
     """
 
     name = "time"
+    reacts = True
 
     def __init__(self, window: int | None = None, signal: str = "work") -> None:
         super().__init__()

@@ -31,6 +31,7 @@ from advslam.data.tum import Frame, TumSequence
 from advslam.core.provenance import atomic_write_json, provenance, sha256_json
 from advslam.core.rundir import check_output_dir, staged
 from advslam.core.runkey import code_version, frames_sha256, spec_sha256
+from advslam.errors import ConfigError
 
 __all__ = ["AttackConfig", "RunResult", "run_experiment", "run_params", "summarize"]
 
@@ -76,8 +77,9 @@ def _load_run(out_dir: Path, key: str) -> RunResult | None:
 def run_experiment(seq_dir: str | Path, attack: AttackConfig, out_dir: str | Path, *, features: str = "xfeat",
                    max_frames: int | None = None, start: int = 0, slam_overrides: dict | None = None,
                    save_frames: bool = False, device: str = "cpu", progress: bool = True,
-                   force: bool = False) -> RunResult:
-    """Run one experiment (or return the finished run with the same key).
+                   force: bool = False, prefetch: bool | None = None) -> RunResult:
+    """Run one experiment (or return the finished run with the same key). ``prefetch``: run the front end a
+    frame ahead of the tracker (the same records, sooner); None: unless the schedule reacts to SLAM's records.
 
     Every option is checked before anything is written: a bad option leaves ``out_dir`` as it was.
     """
@@ -110,6 +112,9 @@ def run_experiment(seq_dir: str | Path, attack: AttackConfig, out_dir: str | Pat
         detector = load_detector(attack.detector)
     schedule = make_schedule(attack.schedule, n_frames=len(seq), **attack.schedule_options(),
                              **({"detector": detector} if detector is not None else {}))
+    if prefetch and schedule.reacts:
+        raise ConfigError(f"schedule {attack.schedule!r} reacts to each frame's record: it cannot run the front "
+                          "end a frame ahead (prefetch)")
     perturb = Perturber(attack, device) if attack.method != "none" else None
     attack_rows: list[dict] = []
 
@@ -141,7 +146,10 @@ def run_experiment(seq_dir: str | Path, attack: AttackConfig, out_dir: str | Pat
                 from tqdm import tqdm
 
                 source = tqdm(source, total=len(seq), unit="frame", desc=f"{attack.label}[{features}]")
-            result = track(source, seq.camera, cfg, on_record=on_record)
+            # The front end runs a frame ahead unless the schedule reacts to the last record (Time-Adaptive):
+            # the same records either way (the features are the same bits), sooner.
+            result = track(source, seq.camera, cfg, on_record=on_record,
+                           prefetch=not schedule.reacts if prefetch is None else prefetch)
         metrics = slam_metrics(result, cfg, _gt(seq), seq.root)
         metrics.update(attack=dataclasses.asdict(attack), label=attack.label)
         result.metrics = metrics
@@ -149,6 +157,7 @@ def run_experiment(seq_dir: str | Path, attack: AttackConfig, out_dir: str | Pat
         _write_attack_csv(tmp / "attack.csv", attack_rows)
         summary = summarize(attack_rows, result)
         summary["gradients"] = perturb.gradients if perturb else 0
+        summary["gradient_s"] = perturb.gradient_s if perturb else 0.0
         run = {"params": params, "params_sha256": key, "label": attack.label, "summary": summary,
                "attacked_frames": list(getattr(schedule, "attacked", [])),
                "provenance": provenance(params, {"frames_sha256": params["frames_sha256"]})}
