@@ -17,6 +17,9 @@ window out of the map as plain arrays, :func:`solve` optimises them (GTSAM only,
 and :func:`apply` writes the optimum back and drops the observations it cannot explain. :class:`BackgroundBA`
 runs :func:`solve` in a worker process, the way ORB-SLAM2 runs local mapping beside tracking. A thread would
 not do: GTSAM's Python binding holds the GIL while it optimises.
+
+ORB-SLAM2: ``Optimizer::LocalBundleAdjustment``. Departs: GTSAM instead of g2o, and a worker process whose result
+lands at a fixed frame instead of the local-mapping thread that a new keyframe interrupts.
 """
 
 from __future__ import annotations

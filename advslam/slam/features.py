@@ -6,6 +6,9 @@ file raises :class:`SlamError` naming the path. Float descriptors are L2-normali
 
 :data:`EXTRACTORS` owns the names (each class registers itself with ``@_register``); :data:`FEATURES`, the
 CLI choices and :func:`make_extractor` read it.
+
+ORB-SLAM2: ``ORBextractor``. Departs: four front ends behind one interface, the CNN ones the point of the
+study; the ``orb`` front end is OpenCV's ORB, not ORB-SLAM2's grid-distributed extractor.
 """
 
 from __future__ import annotations

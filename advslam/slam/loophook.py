@@ -9,6 +9,9 @@ correction at the same frame whatever the machine's speed (the same rule as the 
 
 Keyframe culling asks two optional methods of a closer: ``protected()``, the keyframe ids it must keep
 (the ends of its loops), and ``remove(kf_id)``, called for each keyframe culled from the map.
+
+ORB-SLAM2: the keyframe queue from ``LocalMapping`` to ``LoopClosing``. Departs: the closer is called at each
+insertion and its corrections land at fixed calls, instead of a thread that stops local mapping to correct.
 """
 
 from __future__ import annotations

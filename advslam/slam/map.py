@@ -9,6 +9,10 @@ callers whose results follow that order. Landmarks count how often tracking pred
 it found them, for ORB-SLAM2's culling (:meth:`Map.cull_landmarks`).
 Keyframes are keyed by id (ids grow with insertion and are never reused), so a culled keyframe
 (:meth:`Map.redundant_keyframe`, :meth:`Map.remove_keyframe`) leaves no gap that would shift the others.
+
+ORB-SLAM2: ``Map``, ``KeyFrame`` and ``MapPoint``. Departs: landmark positions, descriptors and scales live in
+one array store; a landmark's descriptor is that of its latest observation, not ORB-SLAM2's most distinctive
+one (measured worse here: :mod:`advslam.slam.local_mapping`).
 """
 
 from __future__ import annotations

@@ -2,6 +2,10 @@
 
 Float descriptors (L2-normalised) are compared by cosine similarity in one matrix product (torch, which uses
 the BLAS threads); ORB's binary descriptors by Hamming distance with OpenCV's brute-force distance.
+
+ORB-SLAM2: ``ORBmatcher``'s descriptor matching (``SearchByBoW``, ``SearchForInitialization``). Departs: all
+pairs are compared (no restriction to shared vocabulary nodes), mutual nearest neighbours, and no orientation
+histogram (the CNN front ends give no keypoint angle).
 """
 
 from __future__ import annotations

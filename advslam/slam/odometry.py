@@ -14,6 +14,9 @@ and vertex map, and the target's Sobel gradients. Here the source's are made onc
 the tracker runs a frame ahead, beside tracking), and a target's once, the first time a keyframe is refined
 against. The loop, the convergence test and the operations are those of Open3D's ``RGBDOdometryMultiScaleHybrid``,
 so a refinement gives the same bits as Open3D's own call (``tests/test_odometry.py``).
+
+ORB-SLAM2: none; it is feature-only, as this project's ``orbslam2`` profile is. Profile ``full`` refines each
+feature pose with this odometry and lets it vote in the LOST decision (:mod:`advslam.slam.state`).
 """
 
 from __future__ import annotations

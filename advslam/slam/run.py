@@ -3,7 +3,10 @@
 :func:`advslam.slam.system.track` only tracks; this module streams each record to ``frames.csv`` as it
 arrives (a crash keeps the log so far), evaluates the trajectory against groundtruth with evo, and writes the
 trajectory and the metrics. The plain run (:func:`run_slam`, ``advslam slam``) and the attacked run
-(:mod:`advslam.study.notebook.experiment`) both record through here.
+(:mod:`advslam.study.experiment`) both record through here.
+
+ORB-SLAM2: ``System::SaveTrajectoryTUM``. Departs: every input frame gets a row (LOST ones included, holding the
+last tracked pose for the study's ATE) and the run is evaluated with evo here.
 """
 
 from __future__ import annotations

@@ -12,6 +12,8 @@ Here the angular velocity is the tracker's own, the constant-velocity model's ra
 frame without a rate (the first, or right after a loss or relocalisation) is used as recorded. Only the
 rotation is undone: the camera's translation over 15 ms is millimetres. Every point keeps the depth the
 sensor gave it, as the Kinect registers its depth image to the colour camera's pixels.
+
+ORB-SLAM2: none; it takes every frame as a global shutter's (as ``rolling_shutter=False`` does here).
 """
 
 from __future__ import annotations

@@ -32,6 +32,9 @@ converged (fitness) and how far apart the two pose estimates are. Rules, in orde
 
 ``frames_since_lost`` counts consecutive LOST frames (1 on the first); on the frame that recovers it holds
 how many frames were lost, and is 0 on every other tracked frame.
+
+ORB-SLAM2: ``Tracking``'s states and its 30 / 50 inlier bars. Departs: the plausibility rules (distance from the
+motion model, reprojection RMS) and the dense odometry's vote have no ORB-SLAM2 counterpart.
 """
 
 from __future__ import annotations

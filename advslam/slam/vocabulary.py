@@ -19,6 +19,10 @@ frames, their checksum, git sha). Train one with::
     python -m advslam.slam.vocabulary --features xfeat SEQ_DIR [SEQ_DIR ...] [--stride 1] [--max-frames N]
 
 (``benchmarks/train_vocabulary.py`` trains the shipped set.)
+
+ORB-SLAM2: DBoW2's ``ORBVocabulary`` and the scoring of ``KeyFrameDatabase``. Departs: one vocabulary per
+front end, trained on TUM frames with scipy's k-means, instead of the one ORB vocabulary trained offline on
+another image set.
 """
 
 from __future__ import annotations
