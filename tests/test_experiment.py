@@ -295,7 +295,17 @@ def test_the_front_end_a_frame_ahead_gives_the_same_run_and_a_reacting_schedule_
     pd.testing.assert_frame_equal(frames[True], frames[False])
     assert (runs[True] / "trajectory.txt").read_bytes() == (runs[False] / "trajectory.txt").read_bytes()
     assert "t_attack_s" in pd.read_csv(runs[True] / "attack.csv")
+    assert json.loads((runs[True] / "run.json").read_text())["provenance"]["device"] is None  # noise: no surrogate
     with pytest.raises(ConfigError, match="reacts to each frame's record"):
         run_experiment(xyz_head, AttackConfig(method="noise", eps=0.1, schedule="time"), tmp_path / "time",
                        prefetch=True, **FAST)
     assert not (tmp_path / "time").exists()
+
+
+def test_device_auto_runs_where_a_gpu_is_or_on_the_cpu_and_is_recorded(xyz_head, tmp_path):
+    import torch
+
+    res = run_experiment(xyz_head, AttackConfig(method="fgsm", surrogate=SURROGATE, eps=0.05), tmp_path / "run",
+                         device="auto", **{**FAST, "max_frames": 3})
+    expected = "cuda" if torch.cuda.is_available() else "cpu"
+    assert json.loads((res.out_dir / "run.json").read_text())["provenance"]["device"] == expected

@@ -204,6 +204,9 @@ def test_cuda_without_a_gpu_fails_before_any_work(monkeypatch):
     with pytest.raises(AttackError, match="'cuda:3'.*1 CUDA GPU"):
         load_surrogate("random:mobilenetv2_050", device="cuda:3")
     assert check_device("cuda:0") == torch.device("cuda:0") and check_device("cpu") == torch.device("cpu")
+    assert check_device("auto") == torch.device("cuda")  # auto: the GPU when there is one ...
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert check_device("auto") == torch.device("cpu")  # ... else the CPU
 
 
 def test_fgsm_fuses_only_surrogates_declaring_the_capability(model):

@@ -120,13 +120,16 @@ def default_surrogate() -> str:
 
 
 def check_device(device: str | torch.device) -> torch.device:
-    """``device`` as a torch.device, or an AttackError when it is malformed or not present on this machine."""
+    """``device`` as a torch.device, or an AttackError when it is malformed or not present on this machine;
+    ``auto``: the first CUDA GPU when there is one, else the CPU."""
     import torch
 
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
     try:
         dev = torch.device(device)
     except (RuntimeError, TypeError, ValueError) as exc:
-        raise AttackError(f"device {device!r} is not a torch device; use cpu or cuda[:N]") from exc
+        raise AttackError(f"device {device!r} is not a torch device; use cpu or cuda[:N], or auto") from exc
     if dev.type == "cuda":
         if not torch.cuda.is_available():
             raise AttackError(f"device {device!r}: no CUDA GPU is available on this machine (torch "

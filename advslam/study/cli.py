@@ -56,7 +56,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--count", type=non_negative, default=None,
                    help="random schedule (the time schedule's control): frames to attack")
     p.add_argument("--modality", default="rgb", choices=MODALITIES)
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--device", default="cpu", help="where the surrogate's gradients are computed: cpu, cuda[:N], "
+                                                    "or auto (a CUDA GPU when there is one); recorded in run.json")
     p.add_argument("--save-frames", action="store_true", help="also write the attacked frames (TUM layout)")
     p.set_defaults(func=_attack)
 

@@ -103,7 +103,7 @@ def run_experiment(seq_dir: str | Path, attack: AttackConfig, out_dir: str | Pat
     if attack.needs_surrogate:
         from advslam.attacks.surrogates import check_device
 
-        check_device(device)  # before any output exists
+        device = str(check_device(device))  # before any output exists; "auto" resolved
 
     detector = None
     if attack.schedule in ("spatial", "spatial-random"):
@@ -160,7 +160,8 @@ def run_experiment(seq_dir: str | Path, attack: AttackConfig, out_dir: str | Pat
         summary["gradient_s"] = perturb.gradient_s if perturb else 0.0
         run = {"params": params, "params_sha256": key, "label": attack.label, "summary": summary,
                "attacked_frames": list(getattr(schedule, "attacked", [])),
-               "provenance": provenance(params, {"frames_sha256": params["frames_sha256"]})}
+               "provenance": {**provenance(params, {"frames_sha256": params["frames_sha256"]}),
+                              "device": device if attack.needs_surrogate else None}}
         atomic_write_json(tmp / "run.json", run)
     return RunResult(out_dir, metrics, run, cached=False, attack_rows=attack_rows)
 
