@@ -1,15 +1,15 @@
 """Batch runs: every (notebook, parameters) job of a parameter file, executed by papermill as Dask tasks.
 
-The parameter file is read and checked by :mod:`advslam.batch.params` before any job runs. Each job's
-executed notebook lands in ``<out>/notebooks/<name>.ipynb`` with the hash of (notebook source, parameters, package version) in its
-metadata: a job whose executed notebook exists with the same hash is skipped, so an interrupted batch resumes
-where it stopped, while a change to the package's code (:func:`advslam.core.runkey.package_version`: every module,
-comments and docstrings aside, and the numerical libraries' versions) executes every job again instead of
-keeping notebooks whose numbers the new code would not give. Notebooks are executed into a temporary name
-and renamed on success, so a crash never leaves a half-written notebook under the final name (a failed one is
-kept as ``<name>.failed.ipynb``). Notebooks that declare ``figures_dir`` / ``runs_dir`` get
-``<out>/figures/<name>`` / ``<out>/runs`` unless set. The scraps the notebooks glue (scrapbook) are collected
-into ``<out>/results.csv`` and ``<out>/results.json``.
+The parameter file is read and checked by :mod:`advslam.batch.params` before any job runs. Each job's executed
+notebook lands in ``<out>/notebooks/<name>.ipynb`` with the hash of (notebook source, parameters, package version)
+in its metadata: a job whose executed notebook exists with the same hash is skipped, so an interrupted batch
+resumes where it stopped, while a change to the package's code (:func:`advslam.core.runkey.package_version`: every
+module, comments and docstrings aside, and the numerical libraries' versions) executes every job again instead of
+keeping notebooks whose numbers the new code would not give. Notebooks are executed into a temporary name and
+renamed on success, so a crash never leaves a half-written notebook under the final name (a failed one is kept as
+``<name>.failed.ipynb``). Notebooks that declare ``figures_dir`` / ``runs_dir`` get ``<out>/figures/<name>`` /
+``<out>/runs`` unless set. The scraps the notebooks glue (scrapbook) are collected into ``<out>/results.csv`` and
+``<out>/results.json``.
 
 Faults end in a result, not a traceback: a job whose Dask worker died more often than the scheduler allows
 (``distributed.scheduler.allowed-failures``) is recorded as failed with a one-line reason and the other jobs go

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import advslam
+from advslam.core.paths import CHECKOUT
 
 #: Packages whose versions change results; recorded in every provenance block.
 TRACKED_PACKAGES = ("numpy", "opencv-python-headless", "open3d", "torch", "torchvision", "timm", "evo",
@@ -25,11 +26,11 @@ TRACKED_PACKAGES = ("numpy", "opencv-python-headless", "open3d", "torch", "torch
 def git_sha() -> str:
     """The checkout's commit (with ``-dirty`` when code or parameters have uncommitted changes; generated
     ``reports/`` do not count), or ``unknown``."""
-    root = Path(__file__).resolve().parents[2]  # the checkout
     try:
-        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=CHECKOUT, capture_output=True, text=True,
                              check=True, timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":!reports"], cwd=root,
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":!reports"],
+                               cwd=CHECKOUT,
                                capture_output=True, text=True, timeout=10).stdout.strip()
         return sha + ("-dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
@@ -52,17 +53,19 @@ NUMERIC_CPU_FLAGS = ("sse4_2", "fma", "avx", "avx2", "avx512f", "avx512bw", "avx
                      "avx512_fp16", "amx_tile", "amx_bf16", "amx_int8", "asimd", "sve", "sve2")
 
 
-def cpu_numeric_flags() -> list[str]:
-    """Those of :data:`NUMERIC_CPU_FLAGS` this CPU has (Linux ``/proc/cpuinfo``; empty elsewhere)."""
+@lru_cache(maxsize=1)
+def _cpuinfo() -> tuple[tuple[str, str], ...]:
+    """``(key, value)`` of every line of Linux's ``/proc/cpuinfo`` (empty elsewhere)."""
     try:
         text = Path("/proc/cpuinfo").read_text()
     except OSError:
-        return []
-    flags: set[str] = set()
-    for line in text.splitlines():
-        key, _, value = line.partition(":")
-        if key.strip() in ("flags", "Features"):
-            flags.update(value.split())
+        return ()
+    return tuple((k.strip(), v.strip()) for k, _, v in (line.partition(":") for line in text.splitlines()))
+
+
+def cpu_numeric_flags() -> list[str]:
+    """Those of :data:`NUMERIC_CPU_FLAGS` this CPU has (Linux ``/proc/cpuinfo``; empty elsewhere)."""
+    flags = {f for key, value in _cpuinfo() if key in ("flags", "Features") for f in value.split()}
     return [f for f in NUMERIC_CPU_FLAGS if f in flags]
 
 
@@ -71,14 +74,9 @@ def cpu_model() -> str:
     numerical libraries pick kernels by them as well as by the feature flags (OpenBLAS's core detection, MKL's and
     oneDNN's vendor checks). Measured: an AMD EPYC (family 25, model 17) with the very flags of the machine that
     recorded the regression golden gave the fr1_xyz head's orb trajectory other bits (ATE 1e-13 m apart)."""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return platform.processor()
     info: dict[str, str] = {}
-    for line in text.splitlines():
-        key, _, value = line.partition(":")
-        info.setdefault(key.strip(), value.strip())
+    for key, value in _cpuinfo():
+        info.setdefault(key, value)  # the first CPU's
     parts = [info.get(k, "") for k in ("vendor_id", "cpu family", "model", "CPU implementer", "CPU part")]
     return " ".join(p for p in parts if p) or platform.processor()
 

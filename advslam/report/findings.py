@@ -2,11 +2,13 @@
 
 Every run table the notebooks glue (:data:`RUN_SCRAPS`) is grouped by sequence and condition (eps, rate,
 channel, front end...). In each group every attack (method x surrogate) is set against the random-sign noise
-control of the same group: the control's mean with its bootstrap CI over seeds (:func:`advslam.report.stats.bootstrap_mean`).
+control of the same group: the control's mean with its bootstrap CI over seeds
+(:func:`advslam.report.stats.bootstrap_mean`).
 
 Verdict rule (:func:`verdict`): does the attack's run differ from the control's runs by more than the
 control's own run-to-run spread? An attack of one run (a deterministic attack) has an effect *beyond noise*
-when it lies outside the control's 95 % prediction interval for one run (:func:`advslam.report.stats.prediction_interval`);
+when it lies outside the control's 95 % prediction interval for one run
+(:func:`advslam.report.stats.prediction_interval`);
 an attack over several seeds when the 95 % (Welch) CI of the difference of the two means excludes 0
 (:func:`advslam.report.stats.mean_difference`). Above: ``larger than noise``; below: ``smaller than noise``; else
 ``no effect beyond noise``. A control of one seed, or whose seeds all give the same value (e.g. 0 %

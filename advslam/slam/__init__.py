@@ -5,7 +5,7 @@ module                      ORB-SLAM2 counterpart
 ==========================  ===========================================================================
 ``system``                  ``System``: wires the stages; :func:`~advslam.slam.system.track` runs a sequence
 ``config``                  the settings file and the stages' constants (:class:`~advslam.slam.config.SlamConfig`)
-``features``                ``ORBextractor``, behind one interface for XFeat / ALIKED / DISK / ORB (add a front end here)
+``features``                ``ORBextractor``, one interface for XFeat / ALIKED / DISK / ORB (add a front end here)
 ``tracking``                ``Tracking``: motion model, local-map search, relocalisation, the LOST decision
 ``state``                   ``Tracking::mState``, with this project's LOST rules
 ``search``, ``matching``    ``ORBmatcher``: search by projection; brute-force descriptor matching

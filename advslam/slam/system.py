@@ -146,10 +146,6 @@ class Slam:
         self.tracking.append(rec)
         return rec
 
-    def world_pose(self, rec: FrameRecord) -> np.ndarray:
-        """A tracked record's current pose: its keyframe's (refined) pose times its relative pose."""
-        return self.tracking.world_pose(rec)
-
     def apply_loop(self, corr, rec: FrameRecord | None) -> None:
         if corr is None:
             return

@@ -19,7 +19,6 @@ from advslam.core.jsonio import dumps
 from advslam.slam.cli import add_system_args, system_overrides
 
 
-
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("seq_dir")
     add_system_args(p)
@@ -75,7 +74,8 @@ def _run(args: argparse.Namespace, attack) -> int:
     from advslam.study.experiment import run_experiment
 
     res = run_experiment(args.seq_dir, attack, args.out, features=args.features, max_frames=args.max_frames,
-                         start=args.start, slam_overrides=system_overrides(args) or None, force=args.force, progress=not args.no_progress,
+                         start=args.start, slam_overrides=system_overrides(args) or None, force=args.force,
+                         progress=not args.no_progress,
                          save_frames=getattr(args, "save_frames", False), device=getattr(args, "device", "cpu"))
     keys = ("ate_mean_origin_m", "ate_rmse_se3_m", "rpe_trans_rmse_m", "untracked_pct", "n_frames", "fps")
     print(dumps({"label": res.run["label"], "cached": res.cached,

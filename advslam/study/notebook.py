@@ -280,14 +280,19 @@ class Study:
         :meth:`run` returned, what ``advslam report --check`` verifies."""
         import scrapbook as sb
 
-        from advslam.core.provenance import git_sha
         from advslam.report.check import PROVENANCE_SCRAP
-        from advslam.core.runkey import code_version
 
-        prov = {"git_sha": git_sha(), "code_version": code_version(), "runs": records(pd.DataFrame(self.runs))
-                if self.runs else []}
+        prov = {**self._kernel(), "runs": records(pd.DataFrame(self.runs)) if self.runs else []}
         sb.glue(PROVENANCE_SCRAP, prov)
         return prov
+
+    @staticmethod
+    def _kernel() -> dict:
+        """This kernel's commit and code version."""
+        from advslam.core.provenance import git_sha
+        from advslam.core.runkey import code_version
+
+        return {"git_sha": git_sha(), "code_version": code_version()}
 
     def conclude(self, notebook: str, tables: Mapping[str, pd.DataFrame] | None = None,
                  sentences: Iterable[str] = ()) -> Any:
@@ -310,10 +315,7 @@ class Study:
     def provenance(self) -> pd.DataFrame:
         """What the notebook's collapsed last cell shows: this kernel's commit and code version, then every run
         :meth:`run` returned with its own and its directory (the ``provenance`` scrap, as a table)."""
-        from advslam.core.provenance import git_sha
-        from advslam.core.runkey import code_version
-
-        kernel = {"run": "(this notebook)", "code_version": code_version(), "git_sha": git_sha(), "out_dir": ""}
+        kernel = {"run": "(this notebook)", **self._kernel(), "out_dir": ""}
         return pd.DataFrame([kernel, *self.runs]).drop_duplicates("out_dir", keep="first")
 
     def __str__(self) -> str:
