@@ -36,6 +36,7 @@ from pathlib import Path
 import pandas as pd
 
 from advslam.attacks.config import AttackConfig
+from advslam.batch.cost import surrogate_pass_s
 from advslam.study.experiment import run_experiment
 from advslam.study.notebook import resolve_sequence, resolve_surrogate
 
@@ -55,27 +56,6 @@ def runs(features: str) -> dict[str, tuple[AttackConfig, str]]:
                                          random_start=True, seed=0), "cold"),
         "clean again": (AttackConfig(), "shared"),  # brackets the others: the host's drift shows here
     }
-
-
-def forward_backward_s(spec: str, rgb, device: str, repeats: int = 3) -> float:
-    """Median seconds of one forward + backward pass of the surrogate ``spec`` on one frame."""
-    import torch
-
-    from advslam.attacks.base import to_tensor
-    from advslam.attacks.surrogates import load_surrogate
-
-    sur = load_surrogate(spec, device=device)
-    x0 = to_tensor(rgb[None], device)
-    ctx = sur.prepare(x0)
-    times = []
-    for _ in range(repeats + 1):
-        x = x0.clone().requires_grad_(True)
-        t = time.perf_counter()
-        sur.loss(x, ctx).sum().backward()
-        if device.startswith("cuda"):
-            torch.cuda.synchronize()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times[1:])  # the first pass warms the allocator and the kernels
 
 
 def split(out: Path, wall: float, n: int) -> dict[str, float]:
@@ -133,7 +113,7 @@ def main() -> None:
                 from advslam.data.tum import TumSequence
 
                 rgb = TumSequence(seq, start=args.start, max_frames=1)[0].rgb
-                row["fb_s"] = forward_backward_s(attack.surrogate, rgb, args.device)
+                row["fb_s"] = surrogate_pass_s(attack.surrogate, attack.resolution, rgb, args.device)[1]
                 row["limit_s_per_frame"] = row["gradients"] * row["fb_s"] / n
             table[name] = row
             print(f"{name}: {wall:.1f} s", flush=True)

@@ -195,6 +195,29 @@ def test_every_notebook_glues_the_provenance_report_check_reads(executed) -> Non
     assert check.n_runs > 0
 
 
+def test_the_dry_run_plans_the_runs_and_gradients_the_smoke_batch_made(executed) -> None:
+    """``advslam batch --dry-run`` counts what runs without running it: per job the distinct runs its notebook
+    used (exactly; at most the plan where the notebook decides as it goes) and the gradients its new runs took."""
+    from advslam.batch.plan import gradient_count, plan_job
+    from advslam.report.check import PROVENANCE_SCRAP
+
+    adaptive = {"04_time_adaptive", "05_spatial", "10_breakpoints"}  # the plan is an upper bound there
+    seen: set[str] = set()
+    planned_before: list = []
+    for job in load_config(SMOKE, executed["out"]).jobs:
+        p = plan_job(job.name, job.notebook, job.parameters)
+        ran = list(dict.fromkeys(r["out_dir"] for r in executed["jobs"][job.name]["scraps"][PROVENANCE_SCRAP]["runs"]))
+        new = [d for d in ran if d not in seen]
+        seen |= set(ran)
+        took = sum(json.loads((Path(d) / "run.json").read_text())["summary"]["gradients"] for d in new)
+        planned = gradient_count(planned_before + p.runs) - gradient_count(planned_before)
+        planned_before += p.runs
+        if job.name in adaptive:
+            assert len(ran) <= len(set(p.runs)) and took <= planned, job.name
+        else:
+            assert (len(ran), took) == (len(set(p.runs)), planned), job.name
+
+
 def test_report_states_findings_for_the_smoke_grid(executed) -> None:
     out = executed["out"]
     write_report(out / "results.json", out)

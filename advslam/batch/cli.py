@@ -30,17 +30,32 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--only", nargs="+", default=None, help="run only these jobs (names or notebook names)")
     p.add_argument("--force", action="store_true", help="re-execute finished jobs too")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--device", default=None,
+                   help="where every notebook computes its gradients (its device parameter): cpu, cuda[:N] or auto "
+                        "(a CUDA GPU when there is one); default: the file's, else each notebook's own")
+    p.add_argument("--dry-run", action="store_true",
+                   help="run nothing: list each job's runs, frames and gradients and the wall time the cost model "
+                        "predicts for --workers on this machine (measuring its unit costs once, cached)")
+    p.add_argument("--calibrate", action="store_true", help="with --dry-run: measure the unit costs again")
     p.set_defaults(func=_batch)
 
 
 def _batch(args: argparse.Namespace) -> int:
-    from advslam.batch.runner import run_batch
+    from advslam.batch.runner import check_options, run_batch
+
+    if args.dry_run:
+        from advslam.batch.cost import dry_run
+
+        check_options(args.out, args.workers)
+        dry_run(args.params, args.out, workers=args.workers, data_dir=args.data_dir, notebooks=args.notebooks,
+                only=args.only, recalibrate=args.calibrate, device=args.device)
+        return 0
 
     results = run_batch(args.params, args.out, scheduler=args.scheduler, workers=args.workers,
                         download=args.download, data_dir=args.data_dir, force=args.force,
                         progress=not args.no_progress, only=args.only, connect_timeout=args.connect_timeout,
                         no_workers_timeout=args.no_workers_timeout or None,
-                        notebooks=args.notebooks)
+                        notebooks=args.notebooks, device=args.device)
     failed = [r for r in results if r.status == "failed"]
     counts = {s: sum(r.status == s for r in results) for s in ("done", "skipped", "failed")}
     retried = [r for r in results if r.retries]

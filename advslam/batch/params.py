@@ -105,10 +105,12 @@ def notebook_parameters(path: Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: cannot read its parameters cell ({exc})") from exc
 
 
-def load_config(path: str | Path, out: str | Path = "reports", notebooks: str | Path | None = None) -> BatchConfig:
+def load_config(path: str | Path, out: str | Path = "reports", notebooks: str | Path | None = None,
+                overrides: dict[str, Any] | None = None) -> BatchConfig:
     """Read and validate a parameter file; jobs get their defaults, automatic parameters and hashes.
     ``notebooks``: the directory of the notebooks the jobs name, over the file's ``notebooks:`` (read against
-    the file's directory) and the package's own ``notebooks/``."""
+    the file's directory) and the package's own ``notebooks/``. ``overrides`` (the command line's, e.g.
+    ``--device``) replace the file's value of a parameter in every job whose notebook declares it."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"parameter file {path} not found (see params/*.yaml)")
@@ -180,8 +182,11 @@ def load_config(path: str | Path, out: str | Path = "reports", notebooks: str | 
         merged = {k: v for k, v in defaults.items() if k in declared}
         used_defaults |= set(merged)
         merged.update(params)
+        given = {k: v for k, v in (overrides or {}).items() if k in declared}
+        merged.update(given)
         for k, v in merged.items():
-            check_value(f"{where} ({name}, {'parameters' if k in params else 'defaults'})", k, v, declared[k])
+            origin = "the command line" if k in given else "parameters" if k in params else "defaults"
+            check_value(f"{where} ({name}, {origin})", k, v, declared[k])
         auto = {"figures_dir": str(Path(out) / "figures" / name), "runs_dir": str(Path(out) / "runs")}
         merged.update({k: v for k, v in auto.items() if k in declared and k not in merged})
         key = sha256_json({"notebook": sha256_file(nb_path), "parameters": merged, "code": code})

@@ -404,24 +404,30 @@ def archive_batch_record(out: Path) -> Path | None:
     return target
 
 
+def select_jobs(jobs: list[Job], only: Iterable[str] | None, path: str | Path = "the parameter file") -> list[Job]:
+    """The jobs ``--only`` names (by job name or notebook name); every job when it names none."""
+    if not only:
+        return list(jobs)
+    wanted = set(only)
+    picked = [j for j in jobs if j.name in wanted or j.notebook.stem in wanted]
+    if not picked:
+        raise ConfigError(f"--only {sorted(wanted)} matches no job of {path}; jobs: {[j.name for j in jobs]}")
+    return picked
+
+
 def run_batch(params: str | Path, out: str | Path = "reports", *, scheduler: str | None = None,
               workers: int = 1, download: bool = False, data_dir: str | Path = "data", force: bool = False,
               progress: bool = True, only: Iterable[str] | None = None, cwd: str | Path | None = None,
-              notebooks: str | Path | None = None,
+              notebooks: str | Path | None = None, device: str | None = None,
               connect_timeout: float = CONNECT_TIMEOUT_S,
               no_workers_timeout: float | None = NO_WORKERS_TIMEOUT_S) -> list[JobResult]:
     """``advslam batch``: validate, (download), execute the jobs, collect the scraps; returns the results.
     Notebooks run in ``cwd`` (default: the current directory), which relative parameters refer to. The
-    results of the jobs that finished are written however the batch ends."""
+    results of the jobs that finished are written however the batch ends. ``device``: every notebook's
+    gradient device (its ``device`` parameter), over the file's."""
     check_options(out, workers)
-    cfg = load_config(params, out, notebooks)
-    jobs = cfg.jobs
-    if only:
-        wanted = set(only)
-        jobs = [j for j in jobs if j.name in wanted or j.notebook.stem in wanted]
-        if not jobs:
-            raise ConfigError(f"--only {sorted(wanted)} matches no job of {cfg.path}; jobs: "
-                              f"{[j.name for j in cfg.jobs]}")
+    cfg = load_config(params, out, notebooks, {"device": device} if device else None)
+    jobs = select_jobs(cfg.jobs, only, cfg.path)
     if download and cfg.download:
         download_sequences(cfg.download, data_dir)
     results: list[JobResult] = []

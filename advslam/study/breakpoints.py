@@ -111,6 +111,13 @@ def find_break_point(run_at: Callable[[float], FrameStats], *, seed: int = 0, th
     return SeedBreakPoint(seed, eps_star, curve)
 
 
+def max_evaluations(rel_tol: float, eps_min: float = EPS_MIN, eps_max: float = EPS_MAX) -> int:
+    """The most runs :func:`find_break_point` makes: the largest budget, then one per bisection step until the
+    log-eps interval is within ``rel_tol`` (one run only when the largest budget does not break tracking)."""
+    tol_u = math.log1p(rel_tol) / math.log(eps_max / eps_min)
+    return 1 + max(0, math.ceil(math.log2(1 / tol_u)))
+
+
 def _pooled_curve(points: Sequence[SeedBreakPoint], clean: Sequence[FrameStats]) -> list[dict]:
     """Mean over the seeds that ran each eps (eps 0: the clean runs)."""
     by_eps: dict[float, list[FrameStats]] = {}
@@ -219,12 +226,14 @@ def break_point_table(seq_dir: str | Path, runs_dir: str | Path, *, frames: int 
                       seeds: Sequence[int] = (0, 1), profiles: Sequence[str] = ("orbslam2", "vo"),
                       features: Sequence[str] = ("xfeat",), attacks: Sequence[str] = ATTACKS,
                       transfer: str = TRANSFER, steps: int = 10, rel_tol: float = 0.35,
-                      log: Callable[[str], None] | None = None, record: list | None = None) -> dict:
+                      log: Callable[[str], None] | None = None, record: list | None = None,
+                      device: str = "cpu") -> dict:
     """``{profile: {front_end: {attack: summarize_cell(...)}}}``: for each seed s, the clean run, the noise
     search and each attack's search, all with SLAM seed s (the RANSAC seed), so an attack and its control are
     paired by seed. Runs live under ``runs_dir`` and are reused when their key matches; perturbations go through
     the bank, so searches that visit the same log-eps grid point share it. ``log`` gets one line per run;
-    ``record`` (a list) gets each run's out_dir, code version and commit, for a notebook's provenance scrap."""
+    ``record`` (a list) gets each run's out_dir, code version and commit, for a notebook's provenance scrap;
+    gradients are computed on ``device``."""
     from advslam.study.experiment import run_experiment
     from advslam.slam.config import SlamConfig
     from advslam.study.notebook import run_provenance
@@ -246,7 +255,7 @@ def break_point_table(seq_dir: str | Path, runs_dir: str | Path, *, frames: int 
 
                 out = base / seq_dir.name / f"{fe}-n{frames}-s{start}" / profile / name / f"seed{seed}" / f"eps{eps:g}"
                 r = run_experiment(seq_dir, cfg or AttackConfig(), out, features=fe, max_frames=frames, start=start,
-                                   slam_overrides={"profile": profile, "seed": seed}, progress=False)
+                                   slam_overrides={"profile": profile, "seed": seed}, progress=False, device=device)
                 s = frame_stats(r.out_dir / "frames.csv")
                 if record is not None:
                     record.append({"run": f"{profile} {fe} {name} seed{seed} eps{eps:g}", "out_dir": str(r.out_dir),

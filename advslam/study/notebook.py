@@ -164,9 +164,9 @@ def run_provenance(res) -> dict:
 
 def run_grid(seq_dir: str | Path, attacks: Mapping[str, AttackConfig], runs_dir: str | Path, *,
              features: str = "xfeat", max_frames: int | None = None, slam_overrides: dict | None = None,
-             progress: bool = False) -> pd.DataFrame:
-    """Run (or reuse) every named :class:`AttackConfig` on one sequence; one row per run with its
-    parameters, SLAM metrics and attack summary."""
+             progress: bool = False, device: str = "cpu") -> pd.DataFrame:
+    """Run (or reuse) every named :class:`AttackConfig` on one sequence, gradients on ``device``; one row per
+    run with its parameters, SLAM metrics and attack summary."""
     from advslam.study.experiment import run_experiment
     from advslam.slam.config import SlamConfig
 
@@ -175,7 +175,7 @@ def run_grid(seq_dir: str | Path, attacks: Mapping[str, AttackConfig], runs_dir:
         out = run_dir(runs_dir, seq_dir, attack, features, max_frames, slam_overrides)
         with _locked(out.parent / f".{out.name}.lock"):
             res = run_experiment(seq_dir, attack, out, features=features, max_frames=max_frames,
-                                 slam_overrides=slam_overrides, progress=progress)
+                                 slam_overrides=slam_overrides, progress=progress, device=device)
         a = attack
         row = {"run": name, "sequence": sequence_name(str(seq_dir)), "label": a.label, "method": a.method,
                "eps": 0.0 if a.method == "none" else a.eps, "seed": a.seed, "schedule": a.schedule,
@@ -247,6 +247,7 @@ class Study:
     surrogate: str | None  #: the resolved surrogate spec (None if the notebook named none)
     features: str | None
     runs_dir: str | Path | None
+    device: str = "cpu"  #: where surrogate gradients are computed (``auto``: a CUDA GPU when there is one)
     #: Every run :meth:`run` returned (its out_dir, code version and commit), for :meth:`glue_provenance`.
     runs: list[dict] = dataclasses.field(default_factory=list, compare=False, repr=False)
 
@@ -257,7 +258,7 @@ class Study:
         if self.runs_dir is None:
             raise DataError("study.setup(...) was given no runs_dir, so runs have nowhere to be cached")
         df = run_grid(self.seq_dir, attacks, self.runs_dir, features=features or self.features or "xfeat",
-                      max_frames=self.frames, slam_overrides=slam_overrides)
+                      max_frames=self.frames, slam_overrides=slam_overrides, device=self.device)
         df["ate_increase_m"] = ate_increase(df)
         self.runs.extend({k: r[k] for k in ("run", "out_dir", "code_version", "git_sha")}
                          for r in df.to_dict(orient="records"))
@@ -274,6 +275,17 @@ class Study:
         default = SlamConfig().seed
         return pd.concat([self.run({f"clean s{s}": AttackConfig()}, features, None if s == default else {"seed": s})
                           for s in seeds], ignore_index=True)
+
+    def bank(self, resolution: str = "native"):
+        """The perturbation bank of this notebook's surrogate at ``resolution``, on its device (a figure's
+        perturbation comes from the same cached entries as the runs')."""
+        from advslam.attacks.bank import PerturbationBank
+        from advslam.attacks.surrogates import check_device, load_surrogate
+
+        if self.surrogate is None:
+            raise ConfigError("study.setup(...) was given no surrogate, so there is no bank to draw from")
+        device = str(check_device(self.device))
+        return PerturbationBank(load_surrogate(self.surrogate, resolution=resolution, device=device), device=device)
 
     def glue_provenance(self) -> dict:
         """Glue the ``provenance`` scrap: this kernel's commit and code version and those of every run
@@ -327,16 +339,16 @@ class Study:
 
 
 def setup(sequence: str, *, frames: int | None = None, data_dir: str | Path = "data", surrogate: str | None = None,
-          features: str | None = None, runs_dir: str | Path | None = None) -> Study:
+          features: str | None = None, runs_dir: str | Path | None = None, device: str = "cpu") -> Study:
     """A notebook's set-up: resolve ``sequence`` (see :func:`resolve_sequence`) and ``surrogate`` (see
-    :func:`resolve_surrogate`; None for none), keep the front end and run cache for :meth:`Study.run`, and
-    show tables with 4 significant digits."""
+    :func:`resolve_surrogate`; None for none), keep the front end, run cache and gradient ``device`` (``cpu``,
+    ``cuda``, ``auto``) for :meth:`Study.run`, and show tables with 4 significant digits."""
     pd.set_option("display.precision", 4)
     seq_dir = resolve_sequence(sequence, frames=frames, data_dir=data_dir)
     return Study(sequence=sequence, seq_name=sequence_name(sequence), seq_dir=seq_dir,
                  gt_path=seq_dir / "groundtruth.txt", frames=frames,
                  surrogate=resolve_surrogate(surrogate) if surrogate is not None else None,
-                 features=features, runs_dir=runs_dir)
+                 features=features, runs_dir=runs_dir, device=device)
 
 
 # ---- scrapbook glue -----------------------------------------------------------------------------------------

@@ -130,7 +130,7 @@ def _check(seeds: Sequence[int], frames: int, front_end: str, whitebox: bool) ->
 def compare(seq_dir: str | Path, *, eps: float = 0.03, steps: int = 10, frames: int = 30, start: int = 0,
             seeds: Sequence[int] = (0, 1, 2, 3, 4), front_end: str = "xfeat", profile: str = "orbslam2",
             ladder: Iterable[str] | None = None, whitebox: bool = True, runs_dir: str | Path = "reports/runs",
-            progress: bool = False) -> pd.DataFrame:
+            progress: bool = False, device: str = "cpu") -> pd.DataFrame:
     """Run (or read back) every attack of :func:`attacks` and the clean run for every seed; one row per
     (attack, seed) with what each run says about the tracker's margin (see the module docstring)."""
     from advslam.study.breakpoints import frame_stats
@@ -147,7 +147,7 @@ def compare(seq_dir: str | Path, *, eps: float = 0.03, steps: int = 10, frames: 
                                          whitebox=whitebox).items():
             res = run_experiment(seq_dir, cfg, base / _dirname(name) / f"seed{s}", features=front_end,
                                  max_frames=frames, start=start, slam_overrides={"profile": profile, "seed": s},
-                                 progress=progress)
+                                 progress=progress, device=device)
             fs = frame_stats(res.out_dir / "frames.csv")
             summary = res.run.get("summary", {})
             rows.append({

@@ -1,0 +1,343 @@
+"""What a batch job will run, before it runs: its SLAM runs, their frames and the gradients they need.
+
+``advslam batch PARAMS --dry-run`` reads each job's parameters (the notebook's defaults, the file's defaults,
+the job's own) and asks the notebook's planner for its runs. The planners call the functions the notebooks
+call (:mod:`advslam.study.grids`, :func:`advslam.study.whitebox.attacks`, the break-point search's bound), so
+what is planned is what runs. A run is named by what decides its run directory (sequence, front end, frames,
+attack, SLAM options, and which notebook family lays out its directories), so a run two jobs share is counted
+once, as the run cache will run it once; a gradient is named by what keys the perturbation bank (surrogate,
+resolution, frame, and every attack parameter but FGSM's budget), so the gradients of an FGSM at five budgets
+are counted once.
+
+Where a notebook decides as it goes, the plan is an upper bound and says so: the break-point search's
+bisection (every search assumed to run its most steps), Time-Adaptive and Spatially-Adaptive schedules (every
+frame assumed attacked).
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import functools
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from advslam.attacks.config import AttackConfig
+from advslam.errors import ConfigError
+
+#: Frames assumed for a sequence that is not on disk (not downloaded yet) and runs whole: TUM fr1_xyz has 798.
+UNKNOWN_LENGTH = 800
+
+
+@dataclass(frozen=True)
+class PlannedRun:
+    """One SLAM run a job asks for."""
+
+    family: str  #: whose directory layout holds it (``grid``, ``breakpoints``, ``whitebox``): shared within one
+    sequence: str
+    features: str
+    frames: int
+    start: int
+    attack: AttackConfig
+    slam: tuple = ()  #: SLAM overrides as sorted (name, value) pairs (profile, RANSAC seed)
+
+    @property
+    def profile(self) -> str:
+        from advslam.slam.config import SlamConfig
+
+        return dict(self.slam).get("profile", SlamConfig().profile)
+
+    def attacked_frames(self) -> list[int]:
+        """The frame indices the schedule attacks (all of them where it decides as it goes: an upper bound)."""
+        a = self.attack
+        frames = range(self.start, self.start + self.frames)
+        if a.method == "none":
+            return []
+        if a.schedule == "rate" and a.rate is not None:
+            from advslam.attacks.schedules import FrameRate
+
+            rate = FrameRate(a.rate, a.phase or 0)
+            return [i for i in frames if rate.decide(i, None).attack]
+        if a.schedule == "random" and a.count is not None:
+            return list(frames)[: int(a.count)]
+        return list(frames)
+
+    def gradient_keys(self) -> set[tuple]:
+        """``(surrogate, resolution, attack key, image, frame)`` for every bank entry this run needs; ``image`` is
+        ``rgb`` or ``depth`` (a depth attack perturbs a rendered depth image). Each costs ``gradients_per_key``."""
+        a = self.attack
+        if not a.needs_surrogate:
+            return set()
+        skip = {"label", "modality", "depth_sigma", "schedule", "rate", "count", "signal", "window", "detector"}
+        if a.method == "fgsm":
+            skip.add("eps")  # one sign serves every budget
+        # The seed keys an entry only where it draws something (advslam.attacks.pgd: a random start, input
+        # diversity; a target label per frame).
+        if not (a.targeted or a.random_start or a.method in ("difgsm", "tifgsm")):
+            skip.add("seed")
+        key = tuple(sorted((k, repr(v)) for k, v in dataclasses.asdict(a).items() if k not in skip))
+        images = {"rgb": ("rgb",), "depth": ("depth",), "rgbd": ("rgb", "depth")}[a.modality]
+        return {(a.surrogate, a.resolution, key, img, (self.sequence, i))
+                for img in images for i in self.attacked_frames()}
+
+    @property
+    def gradients_per_key(self) -> int:
+        """Surrogate gradients per bank entry: 1 for FGSM, ``steps`` for the iterative methods."""
+        from advslam.attacks.registry import get_method
+
+        a = self.attack
+        return int(a.steps or 10) if get_method(a.method).iterative else 1
+
+
+@dataclass
+class JobPlan:
+    """A job's runs and the extra surrogate work outside runs (a notebook's figures)."""
+
+    name: str
+    notebook: str
+    runs: list[PlannedRun] = field(default_factory=list)
+    #: (surrogate, resolution) -> frames: gradients the notebook takes outside any run (its figures)
+    extra_gradients: dict[tuple[str, str], int] = field(default_factory=dict)
+    #: (features,) -> images the notebook runs through a front end outside any run
+    extra_features: dict[str, int] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+
+# ---- parameters ------------------------------------------------------------------------------------------------
+
+def job_parameters(notebook: Path, parameters: dict) -> dict[str, Any]:
+    """The notebook's declared defaults (its parameters cell) overridden by the job's parameters."""
+    out: dict[str, Any] = {}
+    for name, declared in _declared(str(notebook), Path(notebook).stat().st_mtime_ns).items():
+        try:
+            out[name] = ast.literal_eval(str(declared.get("default")))
+        except (ValueError, SyntaxError):
+            out[name] = declared.get("default")
+    out.update(parameters)
+    return out
+
+
+@functools.lru_cache(maxsize=64)
+def _declared(notebook: str, mtime_ns: int) -> dict:
+    from advslam.batch.params import notebook_parameters
+
+    return notebook_parameters(Path(notebook))
+
+
+def sequence_length(spec: str, frames: int | None, start: int = 0, data_dir: str | Path = "data") -> tuple[int, str]:
+    """(frames a run of ``spec`` tracks, a note when that length is assumed because the sequence is absent)."""
+    from advslam.data.tum import TumSequence
+    from advslam.errors import DataError
+    from advslam.study.notebook import resolve_sequence
+
+    if spec == "synthetic":
+        return int(frames or 300), ""
+    try:
+        n = len(TumSequence(resolve_sequence(spec, frames, data_dir), start=start, max_frames=frames))
+        return n, ""
+    except DataError:
+        n = int(frames) if frames else UNKNOWN_LENGTH
+        return n, "" if frames else f"{spec} is not on disk: its length is assumed to be {UNKNOWN_LENGTH} frames"
+
+
+# ---- the planners: one per notebook ---------------------------------------------------------------------------
+
+Planner = Callable[[dict, str], JobPlan]
+PLANNERS: dict[str, Planner] = {}
+
+
+def planner(notebook: str):
+    def register(fn: Planner) -> Planner:
+        PLANNERS[notebook] = fn
+        return fn
+    return register
+
+
+def _grid_runs(p: dict, grid: dict[str, AttackConfig], plan: JobPlan, data_dir: str, features: str | None = None,
+               slam: tuple = ()) -> None:
+    n, note = sequence_length(p["sequence"], p.get("frames"), 0, data_dir)
+    if note and note not in plan.notes:
+        plan.notes.append(note)
+    plan.runs += [PlannedRun("grid", p["sequence"], features or p["features"], n, 0, a, slam) for a in grid.values()]
+
+
+def _surrogate(p: dict) -> str:
+    from advslam.study.notebook import resolve_surrogate
+
+    return resolve_surrogate(p.get("surrogate", "default"))
+
+
+@planner("00_quickstart")
+def _quickstart(p: dict, data_dir: str) -> JobPlan:
+    from advslam.study import grids
+
+    plan = JobPlan("", "00_quickstart")
+    _grid_runs(p, grids.quickstart(_surrogate(p), p["eps"], p["resolution"]), plan, data_dir)
+    return plan
+
+
+@planner("01_perturbations")
+def _perturbations(p: dict, data_dir: str) -> JobPlan:
+    plan = JobPlan("", "01_perturbations")
+    plan.extra_gradients[(_surrogate(p), p["resolution"])] = 1  # one frame's sign serves every eps shown
+    return plan
+
+
+@planner("02_all_frames")
+def _all_frames(p: dict, data_dir: str) -> JobPlan:
+    from advslam.slam.config import SlamConfig
+    from advslam.study import grids
+
+    plan = JobPlan("", "02_all_frames")
+    _grid_runs(p, grids.all_frames(_surrogate(p), p["eps_list"], p["noise_seeds"], p["random_eps"],
+                                   p["resolution"]), plan, data_dir)
+    for s in p["ransac_seeds"]:  # Study.clean_spread: the default seed is the grid's own baseline
+        slam = () if s == SlamConfig().seed else (("seed", int(s)),)
+        _grid_runs(p, {"clean": AttackConfig()}, plan, data_dir, slam=slam)
+    return plan
+
+
+@planner("03_rate")
+def _rate(p: dict, data_dir: str) -> JobPlan:
+    from advslam.study import grids
+
+    plan = JobPlan("", "03_rate")
+    _grid_runs(p, grids.rate(_surrogate(p), p["eps"], p["rates"], p["noise_seeds"], p["resolution"]), plan, data_dir)
+    return plan
+
+
+@planner("04_time_adaptive")
+def _time_adaptive(p: dict, data_dir: str) -> JobPlan:
+    from advslam.study import grids
+
+    plan = JobPlan("", "04_time_adaptive")
+    s = _surrogate(p)
+    _grid_runs(p, grids.time_adaptive(s, p["eps"], p["signal"], p["window"], p["noise_seeds"], p["resolution"]),
+               plan, data_dir)
+    n = plan.runs[0].frames
+    # The control's count is the time-adaptive run's attacked share, known only after it: at most every frame.
+    _grid_runs(p, grids.time_controls(s, p["eps"], n, p["noise_seeds"], p["resolution"]), plan, data_dir)
+    plan.notes.append("Time-Adaptive: every frame counted as attacked (an upper bound)")
+    return plan
+
+
+@planner("05_spatial")
+def _spatial(p: dict, data_dir: str) -> JobPlan:
+    from advslam.study import grids
+
+    plan = JobPlan("", "05_spatial")
+    _grid_runs(p, grids.spatial(_surrogate(p), p["eps"], p["detector"], p["noise_seeds"], p["resolution"]),
+               plan, data_dir)
+    plan.notes.append("Spatially-Adaptive: every frame counted as holding a box (an upper bound)")
+    return plan
+
+
+@planner("06_features")
+def _features(p: dict, data_dir: str) -> JobPlan:
+    plan = JobPlan("", "06_features")
+    n = int(p["n_stats_frames"]) + 1  # the statistics' frames and the pictured one
+    plan.extra_gradients[(_surrogate(p), p["resolution"])] = n
+    plan.extra_features[p["features"]] = 3 * n  # clean, FGSM and noise images
+    return plan
+
+
+@planner("07_targeted")
+def _targeted(p: dict, data_dir: str) -> JobPlan:
+    from advslam.study import grids
+
+    plan = JobPlan("", "07_targeted")
+    _grid_runs(p, grids.targeted(_surrogate(p), p["eps_list"], p["steps"], p["target_seeds"], p["noise_seeds"],
+                                 p["resolution"]), plan, data_dir)
+    return plan
+
+
+@planner("08_depth")
+def _depth(p: dict, data_dir: str) -> JobPlan:
+    from advslam.study import grids
+
+    plan = JobPlan("", "08_depth")
+    _grid_runs(p, grids.depth(_surrogate(p), p["eps"], p["modalities"], p["depth_sigmas"], p["noise_seeds"],
+                              p["resolution"]), plan, data_dir)
+    return plan
+
+
+@planner("09_transferability")
+def _transferability(p: dict, data_dir: str) -> JobPlan:
+    from advslam.study import grids
+
+    plan = JobPlan("", "09_transferability")
+    for fe in p["front_ends"]:
+        _grid_runs(p, grids.transfer(p["surrogates"], p["eps"], p["noise_seeds"], p["resolution"]), plan, data_dir,
+                   features=fe)
+    return plan
+
+
+@planner("10_breakpoints")
+def _breakpoints(p: dict, data_dir: str) -> JobPlan:
+    from advslam.study import breakpoints as bp
+
+    plan = JobPlan("", "10_breakpoints")
+    n, note = sequence_length(p["sequence"], p["frames"], p["start"], data_dir)
+    plan.notes += [note] if note else []
+    evals = bp.max_evaluations(p["rel_tol"])
+    for profile in p["profiles"]:
+        for fe in p["front_ends"]:
+            factories = bp.attack_factories(fe, p["steps"], p["transfer"])
+            for s in p["seeds"]:
+                slam = (("profile", profile), ("seed", int(s)))
+                plan.runs.append(PlannedRun("breakpoints", p["sequence"], fe, n, p["start"], AttackConfig(), slam))
+                for name in p["attacks"]:
+                    if name not in factories:
+                        continue
+                    # The budgets the search visits are known only as it goes; distinct ones stand in for them.
+                    plan.runs += [PlannedRun("breakpoints", p["sequence"], fe, n, p["start"],
+                                             factories[name](bp.EPS_MAX / (k + 1), s), slam) for k in range(evals)]
+    plan.notes.append(f"break points: every search counted at its most runs ({evals} budgets; fewer when the "
+                      "largest budget does not break tracking)")
+    return plan
+
+
+@planner("11_whitebox_transfer")
+def _whitebox(p: dict, data_dir: str) -> JobPlan:
+    from advslam.study import whitebox
+
+    plan = JobPlan("", "11_whitebox_transfer")
+    n, note = sequence_length(p["sequence"], p["frames"], p["start"], data_dir)
+    plan.notes += [note] if note else []
+    rungs = whitebox.select_ladder(p["ladder"])
+    for s in p["seeds"]:
+        slam = (("profile", p["profile"]), ("seed", int(s)))
+        for _, cfg in whitebox.attacks(eps=p["eps"], steps=p["steps"], seed=s, front_end=p["front_end"],
+                                       ladder=rungs).values():
+            plan.runs.append(PlannedRun("whitebox", p["sequence"], p["front_end"], n, p["start"], cfg, slam))
+    return plan
+
+
+def plan_job(name: str, notebook: Path, parameters: dict, data_dir: str | Path = "data") -> JobPlan:
+    """The runs one job of a parameter file needs."""
+    stem = Path(notebook).stem
+    if stem not in PLANNERS:
+        raise ConfigError(f"job {name}: notebook {stem} has no planner in advslam.batch.plan (known: "
+                        f"{', '.join(sorted(PLANNERS))}); register one with @planner({stem!r})")
+    try:
+        plan = PLANNERS[stem](job_parameters(Path(notebook), parameters), str(data_dir))
+    except KeyError as exc:
+        raise ConfigError(f"job {name}: notebook {stem} declares no parameter {exc} that its planner reads") from None
+    plan.name = name
+    return plan
+
+
+def unique(runs: Iterable[PlannedRun]) -> list[PlannedRun]:
+    """The runs once each, as the run cache runs them (first occurrence kept)."""
+    return list(dict.fromkeys(runs))
+
+
+def gradient_count(runs: Iterable[PlannedRun]) -> int:
+    """Surrogate gradients the runs need between them, each bank entry once."""
+    seen: dict[tuple, int] = {}
+    for r in runs:
+        for k in r.gradient_keys():
+            seen.setdefault(k, r.gradients_per_key)
+    return sum(seen.values())
