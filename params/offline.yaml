@@ -8,6 +8,7 @@ description: >
   frames/s on one core), with fewer rates, depth budgets and targeted eps than params/paper.yaml: about 5.7 h
   of notebook time, i.e. ~3 h on 2 cores (measured at 1e1b8b5 with an empty run cache), of which the two
   PGD-heavy jobs (10, 11) are 100 and 118 min, side by side first, and the other eleven 64 min after them.
+  `advslam batch params/offline.yaml --dry-run --workers 2` gives today's estimate for this machine.
 defaults:
   frames: 150
   features: xfeat

@@ -96,7 +96,8 @@ def test_a_dry_run_prints_the_table_from_a_cached_calibration(tmp_path: Path, mo
     cost.save_calibration(cal)
     (tmp_path / "out").mkdir()
     (tmp_path / "out" / "batch.json").write_text(json.dumps(
-        {"git_sha": "abc1234", "jobs": [{"name": "03_rate", "status": "done", "seconds": 30.0}]}))
+        {"git_sha": "abc1234", "params_file": "params/p.yaml",
+         "jobs": [{"name": "03_rate", "status": "done", "seconds": 30.0}]}))
     lines: list[str] = []
     s = cost.dry_run(params, tmp_path / "out", workers=1, log=lines.append)
     text = "\n".join(lines)
@@ -107,6 +108,7 @@ def test_a_dry_run_prints_the_table_from_a_cached_calibration(tmp_path: Path, mo
         ("02_all_frames", 6, 5, 10), ("03_rate", 2, 1, 0)]
     assert s["per_job"][1]["measured_s"] == 30.0 and "commit abc1234" in text
     assert s["per_job"][1]["predicted_s"] == pytest.approx(12.0 + 2.0 + 0.5 * 10 + 10 * 0.1 + 1.0)
+    assert cost.measured_seconds(tmp_path / "out", "params/other.yaml") == ({}, None)  # another file's jobs
 
 
 def test_batch_device_sets_every_notebooks_device_and_is_checked(tmp_path: Path) -> None:

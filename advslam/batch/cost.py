@@ -265,11 +265,14 @@ def makespan(seconds: Sequence[float], workers: int) -> float:
     return max(free)
 
 
-def measured_seconds(out: Path) -> tuple[dict[str, float], str | None]:
-    """Each finished job's measured seconds in ``out``'s batch record, and the commit that batch ran at."""
+def measured_seconds(out: Path, params: str | Path) -> tuple[dict[str, float], str | None]:
+    """Each finished job's measured seconds in ``out``'s batch record when that batch ran the parameter file of
+    the same name (another file's jobs of the same name ran other parameters), and the commit it ran at."""
     try:
         rec = json.loads((Path(out) / "batch.json").read_text())
     except (OSError, ValueError):
+        return {}, None
+    if Path(str(rec.get("params_file", ""))).name != Path(params).name:
         return {}, None
     return ({j["name"]: float(j["seconds"]) for j in rec.get("jobs", []) if j.get("status") == "done"
              and j.get("seconds") is not None}, rec.get("git_sha"))
@@ -316,7 +319,7 @@ def dry_run(params: str | Path, out: str | Path = "reports", *, workers: int = 1
     cal = calibrate(plans, cal, lambda: _calibration_sequence(plans, data_dir), log)
     save_calibration(cal)
     costs = predict(plans, cal)
-    measured, measured_sha = measured_seconds(Path(out))
+    measured, measured_sha = measured_seconds(Path(out), params)
     seconds = [c.seconds for c in costs]
     wall = makespan(seconds, workers)
     free = makespan([c.seconds - c.gradient_seconds for c in costs], workers)
