@@ -14,9 +14,9 @@ frames read, perturbed, tracked, evaluated, written), and each is split per fram
 and as a ratio of its wall time to the clean run's (the mean of a clean run before and one after the others;
 start-up is paid once, before them), so a noisy host still compares. With the front end a frame ahead (the
 default for every schedule but Time-Adaptive) its time overlaps tracking's, so the stages then sum to more than
-the wall time and ``other`` goes negative: read the wall times; ``--no-prefetch`` gives a clean split. The last column is the
-limit an attack could reach by making its gradients free: its gradient count x the surrogate's measured
-forward + backward time on one frame, per frame.
+the wall time and ``other`` goes negative: read the wall times; ``--no-prefetch`` gives a clean split. The last
+column is the limit an attack could reach by making its gradients free: its gradient count x the surrogate's
+measured forward + backward time on one frame, per frame.
 
 Usage: ``OMP_NUM_THREADS=1 python benchmarks/attack_cost.py [SEQ] [--frames 20] [--start 0] [--features xfeat]
 [--profile full] [--device cpu] [--skip whitebox ...]``. The last line is one JSON object.
@@ -36,7 +36,6 @@ from pathlib import Path
 import pandas as pd
 
 from advslam.attacks.config import AttackConfig
-from advslam.batch.cost import surrogate_pass_s
 from advslam.study.experiment import run_experiment
 from advslam.study.notebook import resolve_sequence, resolve_surrogate
 
@@ -56,6 +55,29 @@ def runs(features: str) -> dict[str, tuple[AttackConfig, str]]:
                                          random_start=True, seed=0), "cold"),
         "clean again": (AttackConfig(), "shared"),  # brackets the others: the host's drift shows here
     }
+
+
+def surrogate_pass_s(spec: str, resolution: str, rgb, device: str = "cpu", repeats: int = 3) -> tuple[float, float]:
+    """(seconds to load the surrogate, median seconds of one forward + backward pass on the frame ``rgb``)."""
+    import torch
+
+    from advslam.attacks.base import to_tensor
+    from advslam.attacks.surrogates import load_surrogate
+
+    t = time.perf_counter()
+    sur = load_surrogate(spec, resolution=resolution, device=device)
+    load_s = time.perf_counter() - t
+    x0 = to_tensor(rgb[None], device)
+    ctx = sur.prepare(x0)
+    times = []
+    for _ in range(repeats + 1):
+        x = x0.clone().requires_grad_(True)
+        t = time.perf_counter()
+        sur.loss(x, ctx).sum().backward()
+        if str(device).startswith("cuda"):
+            torch.cuda.synchronize()
+        times.append(time.perf_counter() - t)
+    return load_s, statistics.median(times[1:])  # the first pass warms the allocator and the kernels
 
 
 def split(out: Path, wall: float, n: int) -> dict[str, float]:

@@ -86,7 +86,8 @@ def test_a_dry_run_prints_the_table_from_a_cached_calibration(tmp_path: Path, mo
                       "    parameters: {sequence: synthetic, frames: 10, features: orb, eps_list: [0.1, 0.3],\n"
                       "                 noise_seeds: [0], random_eps: [], ransac_seeds: [0]}\n"
                       "  - notebook: 03_rate\n"
-                      "    parameters: {sequence: synthetic, frames: 10, features: orb, rates: ['1'], noise_seeds: []}\n")
+                      "    parameters: {sequence: synthetic, frames: 10, features: orb, rates: ['1'],\n"
+                      "                 noise_seeds: []}\n")
     from advslam.study.notebook import resolve_surrogate
 
     mnv2 = resolve_surrogate("default")
@@ -123,12 +124,13 @@ def test_batch_device_sets_every_notebooks_device_and_is_checked(tmp_path: Path)
         load_config(params, overrides={"device": 3})
 
 
-def test_calibration_leaves_the_cache_variable_as_it_was(tmp_path: Path, monkeypatch) -> None:
-    monkeypatch.setenv("ADVSLAM_CACHE", "/somewhere")
-    with cost._cold_cache(tmp_path):
-        import os
-
-        assert os.environ["ADVSLAM_CACHE"] == str(tmp_path)
+def test_the_calibrations_cold_cache_leaves_each_variable_as_it_was(tmp_path: Path, monkeypatch) -> None:
     import os
 
-    assert os.environ["ADVSLAM_CACHE"] == "/somewhere"
+    from advslam.batch.runner import environ
+
+    monkeypatch.setenv("ADVSLAM_CACHE", "/somewhere")
+    monkeypatch.delenv("ADVSLAM_UNSET_HERE", raising=False)
+    with environ({"ADVSLAM_CACHE": str(tmp_path), "ADVSLAM_UNSET_HERE": "1"}):
+        assert os.environ["ADVSLAM_CACHE"] == str(tmp_path)
+    assert os.environ["ADVSLAM_CACHE"] == "/somewhere" and "ADVSLAM_UNSET_HERE" not in os.environ

@@ -22,17 +22,15 @@ dry run is instant; ``--calibrate`` measures again.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import statistics
 import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from advslam.batch.plan import JobPlan, PlannedRun
+from advslam.batch.plan import JobPlan, PlannedRun, unique
 
 #: What a notebook kernel imports before its first run (the calibration's start-up notebook executes these).
 KERNEL_IMPORTS = ("matplotlib.pyplot", "torch", "advslam.study.notebook", "advslam.report.figures",
@@ -65,29 +63,6 @@ def kernel_start_s(seq_dir: Path, features: str, profile: str, out: Path) -> flo
         return time.perf_counter() - t
 
 
-def surrogate_pass_s(spec: str, resolution: str, rgb, device: str = "cpu", repeats: int = 3) -> tuple[float, float]:
-    """(seconds to load the surrogate, median seconds of one forward + backward pass on the frame ``rgb``)."""
-    import torch
-
-    from advslam.attacks.base import to_tensor
-    from advslam.attacks.surrogates import load_surrogate
-
-    t = time.perf_counter()
-    sur = load_surrogate(spec, resolution=resolution, device=device)
-    load_s = time.perf_counter() - t
-    x0 = to_tensor(rgb[None], device)
-    ctx = sur.prepare(x0)
-    times = []
-    for _ in range(repeats + 1):
-        x = x0.clone().requires_grad_(True)
-        t = time.perf_counter()
-        sur.loss(x, ctx).sum().backward()
-        if str(device).startswith("cuda"):
-            torch.cuda.synchronize()
-        times.append(time.perf_counter() - t)
-    return load_s, statistics.median(times[1:])  # the first pass warms the allocator and the kernels
-
-
 @dataclass
 class Calibration:
     """Measured unit costs (seconds) on one machine at one thread count."""
@@ -99,15 +74,26 @@ class Calibration:
     attack_frame_s: float | None = None
     surrogate: dict[str, list[float]] = field(default_factory=dict)  #: "spec@resolution" -> [load_s, pass_s]
 
+    @staticmethod
+    def run_key(features: str, profile: str) -> str:
+        return f"{features}/{profile}"
+
+    @staticmethod
+    def surrogate_key(spec: str, resolution: str) -> str:
+        return f"{spec}@{resolution}"
+
     def run_s(self, features: str, profile: str, frames: int) -> float:
-        a, b = self.run[f"{features}/{profile}"]
+        a, b = self.run[self.run_key(features, profile)]
         return a + b * frames
 
+    def frame_s(self, features: str, profile: str = "full") -> float:
+        return self.run[self.run_key(features, profile)][1]
+
     def gradient_s(self, spec: str, resolution: str) -> float:
-        return self.surrogate[f"{spec}@{resolution}"][1]
+        return self.surrogate[self.surrogate_key(spec, resolution)][1]
 
     def load_s(self, spec: str, resolution: str) -> float:
-        return self.surrogate[f"{spec}@{resolution}"][0]
+        return self.surrogate[self.surrogate_key(spec, resolution)][0]
 
 
 def _cache_file(threads: int, device: str) -> Path:
@@ -136,38 +122,30 @@ def save_calibration(cal: Calibration) -> None:
     atomic_write_json(path, dataclasses.asdict(cal))
 
 
-@contextlib.contextmanager
-def _cold_cache(path: Path):
-    """ADVSLAM_CACHE at ``path`` for the calibration's runs (nothing read back from earlier runs), then as it was."""
-    before = os.environ.get("ADVSLAM_CACHE")
-    os.environ["ADVSLAM_CACHE"] = str(path)
-    try:
-        yield
-    finally:
-        if before is None:
-            os.environ.pop("ADVSLAM_CACHE", None)
-        else:
-            os.environ["ADVSLAM_CACHE"] = before
-
-
 def calibrate(plans: Sequence[JobPlan], cal: Calibration, sequence: Callable[[], Path],
               log: Callable[[str], None] = print) -> Calibration:
     """Measure every unit cost the plans need and ``cal`` lacks, on the sequence ``sequence()`` names (a real
     one when there is one), in this process at ``cal.threads`` threads."""
     from advslam.attacks.config import AttackConfig
-    from advslam.batch.runner import _thread_env
+    from advslam.attacks.surrogates import load_surrogate
+    from advslam.batch.runner import _thread_env, environ
     from advslam.study.experiment import run_experiment
 
     runs = [r for p in plans for r in p.runs]
     wanted_runs = {(r.features, r.profile) for r in runs} | {(fe, "full") for p in plans for fe in p.extra_features}
+    # Jobs without runs (01_perturbations) still start a kernel: its first run is the cheapest front end's.
+    wanted_runs = wanted_runs or {("orb", "full")}
     wanted_sur = {(r.attack.surrogate, r.attack.resolution) for r in runs if r.attack.needs_surrogate}
     wanted_sur |= {k for p in plans for k in p.extra_gradients}
-    attacked = any(r.attack.method != "none" for r in runs)
-    if (cal.job_s is not None and all(f"{fe}/{pr}" in cal.run for fe, pr in wanted_runs) and (cal.attack_frame_s is not None or not attacked)
-            and all(f"{s}@{res}" in cal.surrogate for s, res in wanted_sur)):
+    missing_runs = sorted(k for k in wanted_runs if cal.run_key(*k) not in cal.run)
+    missing_sur = sorted(k for k in wanted_sur if cal.surrogate_key(*k) not in cal.surrogate)
+    need_attack = cal.attack_frame_s is None and any(r.attack.method != "none" for r in runs)
+    if not (missing_runs or missing_sur or need_attack or cal.job_s is None):
         return cal
     seq_dir = sequence()
-    with _thread_env(cal.threads), tempfile.TemporaryDirectory() as tmp, _cold_cache(Path(tmp) / "cache"):
+    fe0, profile0 = min(wanted_runs)  # the reference run the attacked and kernel measurements stand beside
+    with _thread_env(cal.threads), tempfile.TemporaryDirectory() as tmp, \
+            environ({"ADVSLAM_CACHE": str(Path(tmp) / "cache")}):  # cold: nothing read back from earlier runs
 
         def timed(attack: AttackConfig, fe: str, profile: str, n: int, tag: str) -> float:
             t = time.perf_counter()
@@ -175,40 +153,31 @@ def calibrate(plans: Sequence[JobPlan], cal: Calibration, sequence: Callable[[],
                            slam_overrides={"profile": profile}, progress=False, force=True)
             return time.perf_counter() - t
 
-        for fe, profile in sorted(wanted_runs):
-            if f"{fe}/{profile}" in cal.run:
-                continue
+        for fe, profile in missing_runs:
             log(f"calibrating: clean runs, {fe} front end, {profile} profile")
             timed(AttackConfig(), fe, profile, 3, "warm-up")  # weights and imports loaded once, outside the line
             short, long = (timed(AttackConfig(), fe, profile, n, "clean") for n in (SHORT, LONG))
             b = max((long - short) / (LONG - SHORT), 0.0)
-            cal.run[f"{fe}/{profile}"] = [max(short - b * SHORT, 0.0), b]
-        if cal.attack_frame_s is None and attacked:
-            fe, profile = sorted(wanted_runs)[0]
+            cal.run[cal.run_key(fe, profile)] = [max(short - b * SHORT, 0.0), b]
+        if need_attack:
             log("calibrating: an attacked frame's own work (noise beside clean)")
-            noise = timed(AttackConfig(method="noise", eps=0.1, seed=0), fe, profile, LONG, "noise")
-            cal.attack_frame_s = max((noise - cal.run_s(fe, profile, LONG)) / LONG, 0.0)
+            noise = timed(AttackConfig(method="noise", eps=0.1, seed=0), fe0, profile0, LONG, "noise")
+            cal.attack_frame_s = max((noise - cal.run_s(fe0, profile0, LONG)) / LONG, 0.0)
         if cal.job_s is None:
-            fe, profile = sorted(wanted_runs)[0]
             log("calibrating: a notebook kernel's start-up and first run")
-            start = kernel_start_s(seq_dir, fe, profile, Path(tmp) / "kernel-start")
-            cal.job_s = max(start - cal.run_s(fe, profile, 3), 0.0)
-        for spec, resolution in sorted(wanted_sur):
-            if f"{spec}@{resolution}" in cal.surrogate:
-                continue
+            start = kernel_start_s(seq_dir, fe0, profile0, Path(tmp) / "kernel-start")
+            cal.job_s = max(start - cal.run_s(fe0, profile0, 3), 0.0)
+        for spec, resolution in missing_sur:
             log(f"calibrating: surrogate {spec} at {resolution} resolution (an FGSM run beside the clean one)")
-            from advslam.attacks.surrogates import load_surrogate
-
             t = time.perf_counter()
             load_surrogate(spec, resolution=resolution, device=cal.device)
             load_s = time.perf_counter() - t
             # Inside a run, not alone: the gradient shares the cores with the SLAM running a frame ahead, which
             # measured 2-3x slower per pass than the surrogate on an idle machine.
-            fe, profile = sorted(wanted_runs)[0]
-            wall = timed(AttackConfig(method="fgsm", surrogate=spec, resolution=resolution, eps=0.1), fe, profile,
+            wall = timed(AttackConfig(method="fgsm", surrogate=spec, resolution=resolution, eps=0.1), fe0, profile0,
                          LONG, "fgsm")
-            extra = wall - cal.run_s(fe, profile, LONG) - LONG * (cal.attack_frame_s or 0.0) - load_s
-            cal.surrogate[f"{spec}@{resolution}"] = [load_s, max(extra / LONG, 0.0)]
+            extra = wall - cal.run_s(fe0, profile0, LONG) - LONG * (cal.attack_frame_s or 0.0) - load_s
+            cal.surrogate[cal.surrogate_key(spec, resolution)] = [load_s, max(extra / LONG, 0.0)]
     return cal
 
 
@@ -231,7 +200,7 @@ def predict(plans: Sequence[JobPlan], cal: Calibration) -> list[JobCost]:
     done_grads: set[tuple] = set()
     out = []
     for p in plans:
-        new = [r for r in dict.fromkeys(p.runs) if r not in done_runs]
+        new = [r for r in unique(p.runs) if r not in done_runs]
         done_runs |= set(new)
         seconds, grad_s, grads, attacked = cal.job_s or 0.0, 0.0, 0, 0
         for r in new:
@@ -250,7 +219,7 @@ def predict(plans: Sequence[JobPlan], cal: Calibration) -> list[JobCost]:
             grads += n
             grad_s += n * cal.gradient_s(spec, resolution) + cal.load_s(spec, resolution)
         for fe, n in p.extra_features.items():
-            seconds += n * cal.run[f"{fe}/full"][1]
+            seconds += n * cal.frame_s(fe)
         out.append(JobCost(p.name, len(p.runs), len(new), sum(r.frames for r in new), attacked, grads,
                            seconds + grad_s, grad_s, list(p.notes)))
     return out
@@ -300,7 +269,7 @@ def dry_run(params: str | Path, out: str | Path = "reports", *, workers: int = 1
     else ``auto``), print the table; returns the numbers."""
 
     from advslam.batch.params import load_config
-    from advslam.batch.plan import gradient_count, plan_job, unique
+    from advslam.batch.plan import gradient_count, plan_job
     from advslam.batch.runner import select_jobs
     from advslam.core.provenance import cpu_model
 

@@ -21,6 +21,7 @@ A relative ``notebooks:`` is read against the parameter file's directory; withou
 
 from __future__ import annotations
 
+import functools
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -96,13 +97,20 @@ def check_value(where: str, name: str, value: Any, declared: dict) -> None:
 
 
 def notebook_parameters(path: Path) -> dict[str, Any]:
-    """The parameters a notebook declares in its ``parameters`` cell (name -> papermill's description)."""
-    import papermill
-
+    """The parameters a notebook declares in its ``parameters`` cell (name -> papermill's description); read
+    once per process for each version of the file (the batch's checks and ``--dry-run``'s planner both ask)."""
+    path = Path(path)
     try:
-        return dict(papermill.inspect_notebook(str(path)))
+        return dict(_inspect(str(path.resolve()), path.stat().st_mtime_ns))
     except Exception as exc:  # papermill raises bare ValueError/JSON errors for unreadable notebooks
         raise ConfigError(f"{path}: cannot read its parameters cell ({exc})") from exc
+
+
+@functools.lru_cache(maxsize=64)
+def _inspect(path: str, mtime_ns: int) -> dict[str, Any]:
+    import papermill
+
+    return dict(papermill.inspect_notebook(path))
 
 
 def load_config(path: str | Path, out: str | Path = "reports", notebooks: str | Path | None = None,

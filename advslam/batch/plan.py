@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import ast
 import dataclasses
-import functools
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +25,8 @@ from typing import Any
 
 from advslam.attacks.config import AttackConfig
 from advslam.errors import ConfigError
+from advslam.study import grids
+from advslam.study.notebook import resolve_surrogate
 
 #: Frames assumed for a sequence that is not on disk (not downloaded yet) and runs whole: TUM fr1_xyz has 798.
 UNKNOWN_LENGTH = 800
@@ -109,21 +110,16 @@ class JobPlan:
 
 def job_parameters(notebook: Path, parameters: dict) -> dict[str, Any]:
     """The notebook's declared defaults (its parameters cell) overridden by the job's parameters."""
+    from advslam.batch.params import notebook_parameters
+
     out: dict[str, Any] = {}
-    for name, declared in _declared(str(notebook), Path(notebook).stat().st_mtime_ns).items():
+    for name, declared in notebook_parameters(Path(notebook)).items():
         try:
             out[name] = ast.literal_eval(str(declared.get("default")))
         except (ValueError, SyntaxError):
             out[name] = declared.get("default")
     out.update(parameters)
     return out
-
-
-@functools.lru_cache(maxsize=64)
-def _declared(notebook: str, mtime_ns: int) -> dict:
-    from advslam.batch.params import notebook_parameters
-
-    return notebook_parameters(Path(notebook))
 
 
 def sequence_length(spec: str, frames: int | None, start: int = 0, data_dir: str | Path = "data") -> tuple[int, str]:
@@ -144,7 +140,8 @@ def sequence_length(spec: str, frames: int | None, start: int = 0, data_dir: str
 
 # ---- the planners: one per notebook ---------------------------------------------------------------------------
 
-Planner = Callable[[dict, str], JobPlan]
+#: A planner adds a job's runs (and notes) to its plan from the job's parameters; ``data_dir`` finds sequences.
+Planner = Callable[[dict, JobPlan, str], None]
 PLANNERS: dict[str, Planner] = {}
 
 
@@ -155,132 +152,96 @@ def planner(notebook: str):
     return register
 
 
-def _grid_runs(p: dict, grid: dict[str, AttackConfig], plan: JobPlan, data_dir: str, features: str | None = None,
-               slam: tuple = ()) -> None:
-    n, note = sequence_length(p["sequence"], p.get("frames"), 0, data_dir)
+def _length(p: dict, plan: JobPlan, data_dir: str, start: int = 0) -> int:
+    """The frames the job's runs track (``p``'s sequence and frames), its assumption noted in the plan."""
+    n, note = sequence_length(p["sequence"], p.get("frames"), start, data_dir)
     if note and note not in plan.notes:
         plan.notes.append(note)
+    return n
+
+
+def _grid_runs(p: dict, grid: dict[str, AttackConfig], plan: JobPlan, data_dir: str, features: str | None = None,
+               slam: tuple = ()) -> None:
+    n = _length(p, plan, data_dir)
     plan.runs += [PlannedRun("grid", p["sequence"], features or p["features"], n, 0, a, slam) for a in grid.values()]
 
 
 def _surrogate(p: dict) -> str:
-    from advslam.study.notebook import resolve_surrogate
-
     return resolve_surrogate(p.get("surrogate", "default"))
 
 
-@planner("00_quickstart")
-def _quickstart(p: dict, data_dir: str) -> JobPlan:
-    from advslam.study import grids
+#: The notebooks that run one grid of :mod:`advslam.study.grids` on their sequence, and a note where it bounds.
+_ONE_GRID: dict[str, tuple[Callable[[dict], dict], str | None]] = {
+    "00_quickstart": (lambda p: grids.quickstart(_surrogate(p), p["eps"], p["resolution"]), None),
+    "03_rate": (lambda p: grids.rate(_surrogate(p), p["eps"], p["rates"], p["noise_seeds"], p["resolution"]), None),
+    "05_spatial": (lambda p: grids.spatial(_surrogate(p), p["eps"], p["detector"], p["noise_seeds"], p["resolution"]),
+                   "Spatially-Adaptive: every frame counted as holding a box (an upper bound)"),
+    "07_targeted": (lambda p: grids.targeted(_surrogate(p), p["eps_list"], p["steps"], p["target_seeds"],
+                                             p["noise_seeds"], p["resolution"]), None),
+    "08_depth": (lambda p: grids.depth(_surrogate(p), p["eps"], p["modalities"], p["depth_sigmas"], p["noise_seeds"],
+                                       p["resolution"]), None),
+}
 
-    plan = JobPlan("", "00_quickstart")
-    _grid_runs(p, grids.quickstart(_surrogate(p), p["eps"], p["resolution"]), plan, data_dir)
-    return plan
+
+def _one_grid(notebook: str) -> Planner:
+    grid, note = _ONE_GRID[notebook]
+
+    def plan_grid(p: dict, plan: JobPlan, data_dir: str) -> None:
+        _grid_runs(p, grid(p), plan, data_dir)
+        plan.notes += [note] if note else []
+    return plan_grid
+
+
+for _notebook in _ONE_GRID:
+    planner(_notebook)(_one_grid(_notebook))
 
 
 @planner("01_perturbations")
-def _perturbations(p: dict, data_dir: str) -> JobPlan:
-    plan = JobPlan("", "01_perturbations")
+def _perturbations(p: dict, plan: JobPlan, data_dir: str) -> None:
     plan.extra_gradients[(_surrogate(p), p["resolution"])] = 1  # one frame's sign serves every eps shown
-    return plan
 
 
 @planner("02_all_frames")
-def _all_frames(p: dict, data_dir: str) -> JobPlan:
+def _all_frames(p: dict, plan: JobPlan, data_dir: str) -> None:
     from advslam.slam.config import SlamConfig
-    from advslam.study import grids
 
-    plan = JobPlan("", "02_all_frames")
     _grid_runs(p, grids.all_frames(_surrogate(p), p["eps_list"], p["noise_seeds"], p["random_eps"],
                                    p["resolution"]), plan, data_dir)
     for s in p["ransac_seeds"]:  # Study.clean_spread: the default seed is the grid's own baseline
         slam = () if s == SlamConfig().seed else (("seed", int(s)),)
         _grid_runs(p, {"clean": AttackConfig()}, plan, data_dir, slam=slam)
-    return plan
-
-
-@planner("03_rate")
-def _rate(p: dict, data_dir: str) -> JobPlan:
-    from advslam.study import grids
-
-    plan = JobPlan("", "03_rate")
-    _grid_runs(p, grids.rate(_surrogate(p), p["eps"], p["rates"], p["noise_seeds"], p["resolution"]), plan, data_dir)
-    return plan
 
 
 @planner("04_time_adaptive")
-def _time_adaptive(p: dict, data_dir: str) -> JobPlan:
-    from advslam.study import grids
-
-    plan = JobPlan("", "04_time_adaptive")
+def _time_adaptive(p: dict, plan: JobPlan, data_dir: str) -> None:
     s = _surrogate(p)
     _grid_runs(p, grids.time_adaptive(s, p["eps"], p["signal"], p["window"], p["noise_seeds"], p["resolution"]),
                plan, data_dir)
-    n = plan.runs[0].frames
     # The control's count is the time-adaptive run's attacked share, known only after it: at most every frame.
-    _grid_runs(p, grids.time_controls(s, p["eps"], n, p["noise_seeds"], p["resolution"]), plan, data_dir)
-    plan.notes.append("Time-Adaptive: every frame counted as attacked (an upper bound)")
-    return plan
-
-
-@planner("05_spatial")
-def _spatial(p: dict, data_dir: str) -> JobPlan:
-    from advslam.study import grids
-
-    plan = JobPlan("", "05_spatial")
-    _grid_runs(p, grids.spatial(_surrogate(p), p["eps"], p["detector"], p["noise_seeds"], p["resolution"]),
+    _grid_runs(p, grids.time_controls(s, p["eps"], _length(p, plan, data_dir), p["noise_seeds"], p["resolution"]),
                plan, data_dir)
-    plan.notes.append("Spatially-Adaptive: every frame counted as holding a box (an upper bound)")
-    return plan
+    plan.notes.append("Time-Adaptive: every frame counted as attacked (an upper bound)")
 
 
 @planner("06_features")
-def _features(p: dict, data_dir: str) -> JobPlan:
-    plan = JobPlan("", "06_features")
+def _features(p: dict, plan: JobPlan, data_dir: str) -> None:
     n = int(p["n_stats_frames"]) + 1  # the statistics' frames and the pictured one
     plan.extra_gradients[(_surrogate(p), p["resolution"])] = n
     plan.extra_features[p["features"]] = 3 * n  # clean, FGSM and noise images
-    return plan
-
-
-@planner("07_targeted")
-def _targeted(p: dict, data_dir: str) -> JobPlan:
-    from advslam.study import grids
-
-    plan = JobPlan("", "07_targeted")
-    _grid_runs(p, grids.targeted(_surrogate(p), p["eps_list"], p["steps"], p["target_seeds"], p["noise_seeds"],
-                                 p["resolution"]), plan, data_dir)
-    return plan
-
-
-@planner("08_depth")
-def _depth(p: dict, data_dir: str) -> JobPlan:
-    from advslam.study import grids
-
-    plan = JobPlan("", "08_depth")
-    _grid_runs(p, grids.depth(_surrogate(p), p["eps"], p["modalities"], p["depth_sigmas"], p["noise_seeds"],
-                              p["resolution"]), plan, data_dir)
-    return plan
 
 
 @planner("09_transferability")
-def _transferability(p: dict, data_dir: str) -> JobPlan:
-    from advslam.study import grids
-
-    plan = JobPlan("", "09_transferability")
+def _transferability(p: dict, plan: JobPlan, data_dir: str) -> None:
     for fe in p["front_ends"]:
         _grid_runs(p, grids.transfer(p["surrogates"], p["eps"], p["noise_seeds"], p["resolution"]), plan, data_dir,
                    features=fe)
-    return plan
 
 
 @planner("10_breakpoints")
-def _breakpoints(p: dict, data_dir: str) -> JobPlan:
+def _breakpoints(p: dict, plan: JobPlan, data_dir: str) -> None:
     from advslam.study import breakpoints as bp
 
-    plan = JobPlan("", "10_breakpoints")
-    n, note = sequence_length(p["sequence"], p["frames"], p["start"], data_dir)
-    plan.notes += [note] if note else []
+    n = _length(p, plan, data_dir, p["start"])
     evals = bp.max_evaluations(p["rel_tol"])
     for profile in p["profiles"]:
         for fe in p["front_ends"]:
@@ -296,23 +257,19 @@ def _breakpoints(p: dict, data_dir: str) -> JobPlan:
                                              factories[name](bp.EPS_MAX / (k + 1), s), slam) for k in range(evals)]
     plan.notes.append(f"break points: every search counted at its most runs ({evals} budgets; fewer when the "
                       "largest budget does not break tracking)")
-    return plan
 
 
 @planner("11_whitebox_transfer")
-def _whitebox(p: dict, data_dir: str) -> JobPlan:
+def _whitebox(p: dict, plan: JobPlan, data_dir: str) -> None:
     from advslam.study import whitebox
 
-    plan = JobPlan("", "11_whitebox_transfer")
-    n, note = sequence_length(p["sequence"], p["frames"], p["start"], data_dir)
-    plan.notes += [note] if note else []
+    n = _length(p, plan, data_dir, p["start"])
     rungs = whitebox.select_ladder(p["ladder"])
     for s in p["seeds"]:
         slam = (("profile", p["profile"]), ("seed", int(s)))
         for _, cfg in whitebox.attacks(eps=p["eps"], steps=p["steps"], seed=s, front_end=p["front_end"],
                                        ladder=rungs).values():
             plan.runs.append(PlannedRun("whitebox", p["sequence"], p["front_end"], n, p["start"], cfg, slam))
-    return plan
 
 
 def plan_job(name: str, notebook: Path, parameters: dict, data_dir: str | Path = "data") -> JobPlan:
@@ -321,11 +278,11 @@ def plan_job(name: str, notebook: Path, parameters: dict, data_dir: str | Path =
     if stem not in PLANNERS:
         raise ConfigError(f"job {name}: notebook {stem} has no planner in advslam.batch.plan (known: "
                         f"{', '.join(sorted(PLANNERS))}); register one with @planner({stem!r})")
+    plan = JobPlan(name, stem)
     try:
-        plan = PLANNERS[stem](job_parameters(Path(notebook), parameters), str(data_dir))
+        PLANNERS[stem](job_parameters(Path(notebook), parameters), plan, str(data_dir))
     except KeyError as exc:
         raise ConfigError(f"job {name}: notebook {stem} declares no parameter {exc} that its planner reads") from None
-    plan.name = name
     return plan
 
 

@@ -83,14 +83,10 @@ THREAD_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "OPE
 
 
 @contextlib.contextmanager
-def _thread_env(threads: int | None):
-    """The kernel's thread pools sized to this job's share of the machine: N jobs each spinning up
-    all-core OpenMP pools on the same cores run several times slower than the same jobs one after another."""
-    if threads is None:
-        yield
-        return
-    saved = {k: os.environ.get(k) for k in THREAD_ENV}
-    os.environ.update({k: str(threads) for k in THREAD_ENV})
+def environ(values: dict[str, str]):
+    """``os.environ`` with ``values`` set for the block, then each variable as it was (unset if it was)."""
+    saved = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
     try:
         yield
     finally:
@@ -99,6 +95,12 @@ def _thread_env(threads: int | None):
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+def _thread_env(threads: int | None):
+    """The kernel's thread pools sized to this job's share of the machine: N jobs each spinning up
+    all-core OpenMP pools on the same cores run several times slower than the same jobs one after another."""
+    return environ({} if threads is None else {k: str(threads) for k in THREAD_ENV})
 
 
 def execute_job(job: Job, out: str | Path, cwd: str | Path, force: bool = False,
