@@ -16,7 +16,7 @@ defaults:
   noise_seeds: [0, 1, 2, 3, 4]
 jobs:
   - notebook: 10_breakpoints
-    # PGD on xfeat costs ~3 s a frame per eps (10 steps): 20 frames x 5 seeds x ~5 eps per search
+    # PGD on xfeat costs ~3 s a frame per eps (10 steps): 20 frames x 5 seeds x <= 8 eps per search (both ends, eps* to 10 %)
     parameters: {sequence: fr1_rpy_head200, frames: 20, seeds: [0, 1, 2, 3, 4], profiles: [orbslam2, vo]}
   - notebook: 11_whitebox_transfer
     parameters: {sequence: fr1_xyz_head150, frames: 30, seeds: [0, 1, 2, 3, 4], profile: orbslam2}

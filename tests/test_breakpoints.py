@@ -30,13 +30,15 @@ def test_search_finds_a_known_break_point_to_the_relative_tolerance(eps_true, re
     bp = find_break_point(step_response(eps_true, calls), rel_tol=rel_tol)
     assert eps_true <= bp.eps_star <= eps_true * (1 + rel_tol) * (1 + 1e-5)
     assert bp.curve[bp.eps_star].lost_fraction >= LOST_FRACTION
-    assert calls[0] == EPS_MAX and len(calls) == len(set(calls)) == len(bp.curve)  # each eps run once
+    assert calls[0] == EPS_MAX and calls[1] == pytest.approx(EPS_MIN, rel=1e-5)  # both ends first
+    assert len(calls) == len(set(calls)) == len(bp.curve)  # each eps run once
+    assert bp.monotone and not bp.below_min
     assert all(EPS_MIN <= e <= EPS_MAX for e in calls)
 
 
 def test_a_budget_that_never_breaks_gives_none_and_the_margin_left():
     point = find_break_point(step_response(0.5), seed=0)
-    assert point.eps_star is None and list(point.curve) == [EPS_MAX]
+    assert point.eps_star is None and len(point.curve) == 2 and EPS_MAX in point.curve
     cell = summarize_cell([point, find_break_point(step_response(0.5), seed=1)], min_inliers=30)
     assert cell["eps_star"] is None and cell["advantage"] is None
     top = point.curve[EPS_MAX]
@@ -74,7 +76,30 @@ def test_noise_that_never_breaks_gives_a_lower_bound_on_the_advantage():
     cell = summarize_cell(attack, noise)
     assert cell["advantage"] is None and cell["eps_star_noise"] is None
     assert cell["advantage_at_least"] == pytest.approx(EPS_MAX / cell["eps_star"], rel=1e-3)
-    assert cell["margin_noise"]["seeds_unbroken"] == 2
+    assert cell["margin_noise"]["seeds_unbroken"] == 2 and cell["noise_seeds_broken"] == 0
+
+
+def test_noise_broken_on_some_seeds_gives_a_lower_bound_with_its_ci_never_a_clean_bound():
+    from advslam.study.breakpoints import sentences, table_rows
+
+    attack = [find_break_point(step_response(0.03), seed=s) for s in range(5)]
+    noise = [find_break_point(step_response(0.2 if s == 0 else 1.0), seed=s) for s in range(5)]
+    cell = summarize_cell(attack, noise)
+    assert cell["noise_seeds_broken"] == 1 and cell["advantage_lower_bound"]
+    assert "advantage_at_least" not in cell and cell["ci95"] is not None
+    table = {"orbslam2": {"xfeat": {"transfer": cell}}}
+    (line,) = sentences(table_rows(table), "seq")
+    assert "noise broke tracking on 1 of 5 seeds" in line and "at least" in line and "no seed" not in line
+    assert "one LOST frame is 5 % LOST" in line  # 20 frames: a caveat, not a verdict over >= 100 frames
+
+
+def test_a_break_at_the_smallest_budget_and_a_falling_response_are_reported():
+    low = find_break_point(lambda eps: FrameStats(100, 10, 5, 0.5))
+    assert low.below_min and low.eps_star == pytest.approx(EPS_MIN, rel=1e-5) and len(low.curve) == 2
+    falling = find_break_point(lambda eps: FrameStats(100, 10, 5, 0.5 if eps < 0.1 else 0.0), seed=3)
+    assert not falling.monotone and falling.eps_star == pytest.approx(EPS_MIN, rel=1e-5)
+    cell = summarize_cell([falling])
+    assert cell["nonmonotone_seeds"] == [3]
 
 
 def test_unpaired_seeds_and_bad_options_are_refused():
@@ -113,7 +138,7 @@ def test_search_runs_on_real_frames(xyz_head, tmp_path):
                            slam_overrides={"profile": "vo"}, progress=False)
         return frame_stats(r.out_dir / "frames.csv")
 
-    bp = find_break_point(run_at, rel_tol=3.0)  # 3 runs: eps_max and two midpoints at most
+    bp = find_break_point(run_at, rel_tol=3.0)  # 4 runs: both ends and two midpoints at most
     assert EPS_MAX in bp.curve and all(s.frames == 4 for s in bp.curve.values())
     broke = bp.curve[EPS_MAX].lost_fraction >= LOST_FRACTION
     assert (bp.eps_star is not None) == broke

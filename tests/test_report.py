@@ -107,6 +107,20 @@ def test_check_names_the_runs_of_another_code_version(tmp_path: Path, capsys) ->
     assert "0ld (job 02_b, run runs/noise s1)" in line and "c0de" in line
 
 
+def test_check_at_head_fails_when_the_report_is_not_the_checkouts_code(tmp_path: Path, capsys) -> None:
+    from advslam.core.runkey import code_version
+
+    (tmp_path / "results.json").write_text(json.dumps(_provenanced(dict.fromkeys(["baseline", "noise s0",
+                                                                                  "noise s1"], "0ld"))))
+    assert main(["report", "--out", str(tmp_path), "--check"]) == 0  # one version, clean: the plain check passes
+    assert main(["report", "--out", str(tmp_path), "--check", "--at-head"]) == 1
+    line = next(x for x in capsys.readouterr().out.splitlines() if "not at HEAD" in x)
+    assert code_version() in line and "0ld (job 02_a, run runs/baseline, run runs/noise s0 and 2 more)" in line
+    head = dict.fromkeys(["baseline", "noise s0", "noise s1"], code_version())
+    (tmp_path / "results.json").write_text(json.dumps(_provenanced(head)))
+    assert main(["report", "--out", str(tmp_path), "--check", "--at-head"]) == 0
+
+
 def test_check_fails_on_a_dirty_tree_and_says_where(tmp_path: Path, capsys) -> None:
     versions = dict.fromkeys(["baseline", "noise s0", "noise s1"], "c0de")
     code, out = _check(tmp_path, _provenanced(versions, kernel_sha="b" * 40 + "-dirty"), capsys)
@@ -148,26 +162,28 @@ def _grid(attack_ate: float, noise_ates: list[float]) -> dict:
 
 def test_one_attacked_run_is_beyond_noise_only_outside_the_controls_prediction_interval() -> None:
     from advslam.report import findings
-    from advslam.report.stats import bootstrap_mean, prediction_interval
+    from advslam.report.stats import mean_ci, prediction_interval
 
     control = [0.010, 0.012, 0.011, 0.013]
-    pi, ci = prediction_interval(control), bootstrap_mean(control)
+    pi, ci = prediction_interval(control), mean_ci(control)
     assert pi.low < ci.low < ci.high < pi.high  # one run scatters more than the mean of four
     assert findings.verdict([pi.high * 1.01], control)[0] == findings.BEYOND
     assert findings.verdict([pi.low * 0.99], control)[0] == findings.BELOW
     # outside the CI of the control's mean but inside its run-to-run spread: scatter, not an effect
     assert findings.verdict([(ci.high + pi.high) / 2], control)[0] == findings.NONE
-    assert findings.verdict([0.05], [0.01]) == (findings.UNDECIDED, None)
+    said, cmp = findings.verdict([0.05], [0.01])
+    assert said == findings.UNDECIDED and cmp.interval is None
     # every noise seed left 0 % untracked: no spread to judge one frame lost (or fifty) by
-    assert findings.verdict([0.67], [0.0] * 5) == (findings.NO_SPREAD, None)
+    said, cmp = findings.verdict([0.67], [0.0] * 5)
+    assert said == findings.NO_SPREAD and cmp.interval is None and cmp.mde is None
 
 
 def test_an_attack_over_seeds_is_beyond_noise_when_the_difference_of_means_excludes_zero() -> None:
     from advslam.report import findings
 
     control = [0.010, 0.012, 0.011, 0.013, 0.012]
-    said, diff = findings.verdict([0.020, 0.021, 0.022, 0.019, 0.020], control)
-    assert said == findings.BEYOND and diff.low > 0 and diff.mean == pytest.approx(0.0088)
+    said, cmp = findings.verdict([0.020, 0.021, 0.022, 0.019, 0.020], control)
+    assert said == findings.BEYOND and cmp.interval.low > 0 and cmp.interval.mean == pytest.approx(0.0088)
     assert findings.verdict([0.011, 0.013, 0.010, 0.012, 0.012], control)[0] == findings.NONE
     assert findings.verdict([0.001, 0.002, 0.001, 0.002, 0.001], control)[0] == findings.BELOW
 
@@ -198,13 +214,13 @@ def test_the_prediction_interval_covers_a_new_run_95_percent_of_the_time() -> No
 
 def test_a_finding_states_the_scraps_numbers_the_controls_ci_and_the_notebook() -> None:
     from advslam.report import findings
-    from advslam.report.stats import bootstrap_mean, prediction_interval
+    from advslam.report.stats import NON_NEGATIVE, mean_ci, prediction_interval
 
     noise = [0.010, 0.012, 0.011]
     found = list(findings.findings(_grid(0.05, noise)))
     assert len(found) == 1  # ATE only: every run tracked every frame
     f = found[0]
-    ci, pi = bootstrap_mean(noise), prediction_interval(noise)
+    ci, pi = mean_ci(noise, bounds=NON_NEGATIVE), prediction_interval(noise)
     assert (f.control.mean, f.control.low, f.control.high, f.control.n) == (ci.mean, ci.low, ci.high, 3)
     assert f.verdict == findings.BEYOND and f.notebook == "02_all_frames" and f.interval == pi
     assert f.sentence.startswith("FGSM ε = 0.1, All-frames, synthetic: ATE 0.05 m against noise ")

@@ -11,7 +11,7 @@ import pytest
 
 from advslam.study import whitebox
 from advslam.errors import ConfigError
-from advslam.report.stats import bootstrap_mean
+from advslam.report.stats import mean_ci
 
 
 def _table(inliers: dict[str, list[float]], kinds: dict[str, str]) -> pd.DataFrame:
@@ -29,7 +29,7 @@ def test_summarize_pairs_each_seed_with_its_control():
     df = df.sample(frac=1.0, random_state=0)  # pairing goes by seed, not by row order
     s = whitebox.summarize(df).set_index("attack")
     ratios = np.array(wb) / np.array(control)
-    expected = bootstrap_mean(ratios)
+    expected = mean_ci(ratios)
     r = s.loc["white box"]
     assert r["ratio_mean"] == pytest.approx(expected.mean)
     assert (r["ratio_ci_low"], r["ratio_ci_high"]) == pytest.approx((expected.low, expected.high))
@@ -38,7 +38,10 @@ def test_summarize_pairs_each_seed_with_its_control():
     assert r["ratio_ci_low"] <= r["ratio_mean"] <= r["ratio_ci_high"]
     assert r["median_inliers_mean"] == pytest.approx(np.mean(wb))
     assert r["lost_pct_mean"] == pytest.approx(np.mean([0, 10, 20, 30]))
-    assert bool(r["goal_met"]) is (expected.mean <= whitebox.GOAL_RATIO)
+    assert bool(r["goal_met"]) is (expected.high <= whitebox.GOAL_RATIO)  # the whole CI, not the mean
+    assert (r["ratio_median"], r["ratio_min"], r["ratio_max"]) == pytest.approx(
+        (np.median(ratios), ratios.min(), ratios.max()))
+    assert r["verdict"] == "smaller" and not r["single_run"]
     assert s.loc["t", "goal_met"] is None and s.loc[whitebox.CONTROL, "ratio_mean"] == pytest.approx(1.0)
     assert list(s.index) == list(s.sort_values("ratio_mean").index)  # strongest first
 

@@ -255,8 +255,8 @@ def _breakpoints(p: dict, plan: JobPlan, data_dir: str) -> None:
                     # The budgets the search visits are known only as it goes; distinct ones stand in for them.
                     plan.runs += [PlannedRun("breakpoints", p["sequence"], fe, n, p["start"],
                                              factories[name](bp.EPS_MAX / (k + 1), s), slam) for k in range(evals)]
-    plan.notes.append(f"break points: every search counted at its most runs ({evals} budgets; fewer when the "
-                      "largest budget does not break tracking)")
+    plan.notes.append(f"break points: every search counted at its most runs ({evals} budgets; two when the "
+                      "largest budget does not break tracking or the smallest does)")
 
 
 @planner("11_whitebox_transfer")

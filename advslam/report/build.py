@@ -119,9 +119,11 @@ def control_table(all_frames: pd.DataFrame, metric: str) -> pd.DataFrame:
 
 def spread_table(clean: pd.DataFrame, metrics: Sequence[str] = ("ate_mean_origin_m", "ate_rmse_se3_m",
                                                                   "untracked_pct")) -> pd.DataFrame:
-    """The clean runs' own spread over SLAM (RANSAC) seeds, per sequence: mean, bootstrap 95 % CI and the
-    coefficient of variation of each metric; the noise a single attacked run sits in."""
-    from advslam.report.stats import bootstrap_mean
+    """The clean runs over SLAM seeds, per sequence: mean, 95 % t interval and the coefficient of variation of
+    each metric. The seed only reorders the samples of RANSAC, which the LM refinement and the pose optimisation
+    then wash out, so this spread is measured, not assumed: 0 says the SLAM is deterministic on these frames
+    and every cell's spread comes from its attack's or noise's seeds."""
+    from advslam.report.stats import mean_ci
 
     if clean.empty:
         return pd.DataFrame()
@@ -129,7 +131,7 @@ def spread_table(clean: pd.DataFrame, metrics: Sequence[str] = ("ate_mean_origin
     for seq, g in clean.groupby("sequence", sort=False):
         row: dict = {"sequence": seq, "seeds": len(g)}
         for m in metrics:
-            est = bootstrap_mean(g[m].astype(float).tolist())
+            est = mean_ci(g[m].astype(float).tolist())
             row[f"{m} mean"] = est.mean
             row[f"{m} 95% CI"] = f"{est.low:.4g}–{est.high:.4g}" if len(g) > 1 else "–"
             std = float(g[m].std(ddof=1)) if len(g) > 1 else float("nan")
@@ -302,7 +304,8 @@ def write_report(results_path: str | Path, out: str | Path) -> dict:
         "table2_noise_control": (control_table(all_frames, "untracked_pct"),
                                  "Table 2 control: random-sign noise, % untracked over seeds"),
         "clean_spread": (spread_table(scrap_frame(results, "clean_spread")),
-                         "The clean run's own spread over SLAM (RANSAC) seeds"),
+                         "The clean run over SLAM seeds (the seed reorders RANSAC's samples; a spread of 0 "
+                         "means the SLAM is deterministic on these frames)"),
         "table3_detections": (detection_table(results), "Table 3: detection statistics"),
         "whitebox_transfer": (whitebox_table(results), "White box vs transfer: median inliers as a fraction of the "
                                                        "luma-matched noise control's, per-seed pairs (notebook 11)"),

@@ -11,6 +11,10 @@ tables also carry ``code_version`` and ``git_sha``. The check fails, naming the 
 
 Runs made at different commits with the same code version are fine: the code version covers every source that
 decides a result (:data:`advslam.core.runkey.RESULT_SOURCES`), which is what the run cache keys on too.
+
+``--check --at-head`` (:func:`check_at_head`) also fails when that version is not the checkout's own
+:func:`advslam.core.runkey.code_version`: the report then describes code that is no longer there, and the line
+names the jobs and runs made by another version.
 """
 
 from __future__ import annotations
@@ -106,4 +110,20 @@ def check_provenance(results: dict) -> CheckResult:
     if dirty:
         res.problems.append(f"dirty tree: {_where(dirty)} (commit, then rerun what was made from uncommitted code)")
     res.code_versions, res.commits = dict(versions), dict(commits)
+    return res
+
+
+def check_at_head(results: dict, head: str | None = None) -> CheckResult:
+    """:func:`check_provenance`, plus a problem when any job or run comes from a code version other than
+    ``head`` (default: this checkout's :func:`advslam.core.runkey.code_version`), naming them."""
+    from advslam.core.runkey import code_version
+
+    head = head or code_version()
+    res = check_provenance(results)
+    stale = {v: w for v, w in res.code_versions.items() if v != head}
+    if stale:
+        n = sum(len(w) for w in stale.values())
+        res.problems.append(f"not at HEAD: the checkout's code version is {head}, but {n} job(s)/run(s) come from "
+                            + "; ".join(f"{v} ({_where(w)})" for v, w in sorted(stale.items()))
+                            + " (regenerate the report: `advslam batch params/offline.yaml`)")
     return res

@@ -20,6 +20,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--check", action="store_true",
                    help="write nothing; exit 1 when the runs behind the report come from different code versions, "
                         "a dirty tree or lack provenance, naming which")
+    p.add_argument("--at-head", action="store_true",
+                   help="with --check: also exit 1 when the report's code version is not this checkout's "
+                        "(advslam.core.runkey.code_version), naming the runs that differ")
     p.set_defaults(func=_report)
 
 
@@ -28,13 +31,16 @@ def _report(args: argparse.Namespace) -> int:
 
     results_path = args.results or Path(args.out) / "results.json"
     if args.check:
-        from advslam.report.check import check_provenance
+        from advslam.report.check import check_at_head, check_provenance
 
-        check = check_provenance(load_results(results_path))
+        results = load_results(results_path)
+        check = check_at_head(results) if args.at_head else check_provenance(results)
         for problem in check.problems:
             print(f"{results_path}: {problem}")
         print(check.summary())
         return 0 if check.ok else 1
+    if args.at_head:
+        raise SystemExit("advslam report: --at-head goes with --check (it checks; it writes nothing)")
     tables = write_report(results_path, args.out)
     for name, df in tables.items():
         print(f"{name}: {len(df)} rows")

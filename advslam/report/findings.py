@@ -2,20 +2,16 @@
 
 Every run table the notebooks glue (:data:`RUN_SCRAPS`) is grouped by sequence and condition (eps, rate,
 channel, front end...). In each group every attack (method x surrogate) is set against the random-sign noise
-control of the same group: the control's mean with its bootstrap CI over seeds
-(:func:`advslam.report.stats.bootstrap_mean`).
+control of the same group: the control's mean with its 95 % t interval over seeds
+(:func:`advslam.report.stats.mean_ci`).
 
-Verdict rule (:func:`verdict`): does the attack's run differ from the control's runs by more than the
-control's own run-to-run spread? An attack of one run (a deterministic attack) has an effect *beyond noise*
-when it lies outside the control's 95 % prediction interval for one run
-(:func:`advslam.report.stats.prediction_interval`);
-an attack over several seeds when the 95 % (Welch) CI of the difference of the two means excludes 0
-(:func:`advslam.report.stats.mean_difference`). Above: ``larger than noise``; below: ``smaller than noise``; else
-``no effect beyond noise``. A control of one seed, or whose seeds all give the same value (e.g. 0 %
-untracked), has no spread to judge by, so it gives no verdict. (The CI of the
-control's *mean* is the wrong yardstick for one run: it narrows with every seed, and one run with no effect
-then lands outside it by scatter.) The sentence templates live here; every number in them comes from a scrap,
-never from this file.
+Verdict rule: the project's one rule, :func:`advslam.report.stats.compare`. An attack that is one run (one
+seed, or seeds that all repeat the same value: a deterministic attack) has an effect *beyond noise* when it
+lies outside the control's 95 % prediction interval for one run; an attack over several seeds when Welch's 95 %
+CI of the difference of the two means excludes 0. Above: ``larger than noise``; below: ``smaller than noise``;
+else ``no effect beyond noise``, with the smallest effect the test had 80 % power to see. A control of one
+seed, or whose seeds all give the same value (e.g. 0 % untracked), has no spread to judge by, so it gives no
+verdict. The sentence templates live here; every number in them comes from a scrap, never from this file.
 
 Schedule controls (:data:`SCHEDULE_CONTROLS`): an adaptive schedule is also set against the same attack on
 frames (or boxes) drawn at random in the same number (or area), over seeds, by the same rule: does choosing
@@ -29,7 +25,8 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from advslam.report.stats import Estimate, bootstrap_mean, mean_difference, prediction_interval
+from advslam.report import stats
+from advslam.report.stats import Estimate, mean_ci
 
 #: Run tables of the notebooks: scrap -> (schedule phrase, the columns that define one condition besides the
 #: sequence). ``{column}`` in the phrase is filled from the group.
@@ -55,21 +52,13 @@ BEYOND, BELOW, NONE, UNDECIDED = ("larger than noise", "smaller than noise", "no
 NO_SPREAD = "no verdict (the control's seeds all give the same value: no spread)"
 
 
-def verdict(attack: list[float], control: list[float]) -> tuple[str, Estimate | None]:
-    """The verdict of ``attack``'s runs against ``control``'s and the interval it used (see the module
-    docstring): the control's prediction interval for one attacked run, else the CI of the difference of means;
-    None with a control of one seed or of no spread."""
-    if len(control) < 2:
-        return UNDECIDED, None
-    if len(set(control)) == 1:
-        return NO_SPREAD, None
-    if len(attack) < 2:
-        interval = prediction_interval(control)
-        above, below = attack[0] > interval.high, attack[0] < interval.low
-    else:
-        interval = mean_difference(attack, control)
-        above, below = interval.low > 0, interval.high < 0
-    return (BEYOND if above else BELOW if below else NONE), interval
+def verdict(attack: list[float], control: list[float]) -> tuple[str, stats.Comparison]:
+    """The words for :func:`advslam.report.stats.compare`'s verdict of ``attack``'s runs against ``control``'s,
+    and the comparison itself (its interval and minimum detectable effect)."""
+    cmp = stats.compare(attack, control)
+    if cmp.verdict == stats.NO_VERDICT:
+        return (UNDECIDED if len(control) < 2 else NO_SPREAD), cmp
+    return {stats.LARGER: BEYOND, stats.SMALLER: BELOW, stats.NO_EFFECT: NONE}[cmp.verdict], cmp
 
 
 @dataclass(frozen=True)
@@ -87,17 +76,25 @@ class Finding:
     #: what the verdict read: the control's prediction interval for one run (one attacked run), else the CI of
     #: mean(attack) - mean(control); None without a verdict
     interval: Estimate | None = None
+    #: the attack counted as one run (see :func:`advslam.report.stats.compare`)
+    single: bool = False
+    #: the smallest |attack - control| the verdict had 80 % power to see; None without a verdict
+    mde: float | None = None
 
     @property
     def sentence(self) -> str:
         name, unit = METRICS[self.metric]
         a, c, i = self.attack, self.control, self.interval
-        att = f"{a.mean:.4g}{unit}" if a.n < 2 else f"{a.mean:.4g} [{a.low:.4g}, {a.high:.4g}]{unit} ({a.n} seeds)"
+        att = (f"{a.mean:.4g}{unit}" if a.n < 2 else
+               f"{a.mean:.4g}{unit} (the same on all {a.n} seeds: one run)" if self.single else
+               f"{a.mean:.4g} [{a.low:.4g}, {a.high:.4g}]{unit} ({a.n} seeds)")
         ctl = f"{c.mean:.4g}{unit} (1 seed)" if c.n < 2 else f"{c.mean:.4g} [{c.low:.4g}, {c.high:.4g}]{unit} ({c.n} seeds)"
         frames = f" with {self.attacked_pct:.0f} % of frames attacked" if self.attacked_pct is not None else ""
         spread = ("" if i is None else
-                  f"; 95 % of its single runs fall in [{i.low:.4g}, {i.high:.4g}]{unit}" if a.n < 2 else
+                  f"; 95 % of its single runs fall in [{i.low:.4g}, {i.high:.4g}]{unit}" if self.single else
                   f"; attack − {self.control_name}: {i.mean:+.4g} [{i.low:+.4g}, {i.high:+.4g}]{unit}")
+        if self.verdict == NONE and self.mde is not None:
+            spread += f"; smallest effect it could have seen (80 % power): ±{self.mde:.3g}{unit}"
         verdict = self.verdict if self.control_name == CONTROL else self.verdict.replace(CONTROL, self.control_name)
         return (f"{self.condition}, {self.sequence}: {name} {att}{frames} against {self.control_name} {ctl}"
                 f"{spread}: **{verdict}** (`{self.notebook}`)")
@@ -159,12 +156,14 @@ def _compare(notebook: str, job: str, sequence: str, label: str, a: pd.DataFrame
             continue
         if metric == "untracked_pct" and not any(av + cv):
             continue  # every run tracked every frame: the ATE finding says it all
-        ctl, att = bootstrap_mean(cv), bootstrap_mean(av)
+        bounds = stats.PERCENT if metric == "untracked_pct" else stats.NON_NEGATIVE
+        ctl, att = mean_ci(cv, bounds=bounds), mean_ci(av, bounds=bounds)
         frac = (100 * float(a["attacked_frac"].mean())
                 if "attacked_frac" in a and a["attacked_frac"].notna().all()
                 and float(a["attacked_frac"].mean()) < 1 else None)
-        said, interval = verdict(av, cv)
-        yield Finding(notebook, job, sequence, label, metric, att, ctl, said, frac, control_name, interval)
+        said, cmp = verdict(av, cv)
+        yield Finding(notebook, job, sequence, label, metric, att, ctl, said, frac, control_name, cmp.interval,
+                      cmp.single, cmp.mde)
 
 
 def calibration_lines(found: list[Finding]) -> list[str]:
@@ -193,10 +192,11 @@ def findings_markdown(results: dict) -> list[str]:
     found = list(findings(results))
     lines = ["## Findings", "",
              "Each attack against the random-sign noise control of the same budget, schedule and sequence: "
-             "the control's mean and 95 % bootstrap CI over its seeds. An attack of one run has an effect "
-             "*beyond noise* when it lies outside the control's 95 % prediction interval for one run (the "
-             "control's run-to-run spread); an attack over several seeds when the 95 % CI of the difference of "
-             "the means excludes 0. A control of one seed, or whose seeds all agree, has no spread and gives no "
+             "the control's mean and 95 % t interval over its seeds. An attack of one run (or of seeds that all "
+             "repeat one value) has an effect *beyond noise* when it lies outside the control's 95 % prediction "
+             "interval for one run (the control's run-to-run spread); an attack over several seeds when Welch's "
+             "95 % CI of the difference of the means excludes 0. A \"no effect\" states the smallest effect it "
+             "had 80 % power to see. A control of one seed, or whose seeds all agree, has no spread and gives no "
              "verdict. "
              "Sentences and rule: `advslam/report/findings.py`; numbers: the scraps of the notebook named.", ""]
     if not found:

@@ -3,9 +3,10 @@
 For one (profile, front end, attack) cell and one seed, :func:`find_break_point` bisects over eps for eps*, the
 smallest eps at which at least :data:`LOST_FRACTION` of the frames are LOST, recording along the way the inlier
 margin curve (median and 5th-percentile PnP inliers, LOST fraction, per eps tried). :func:`summarize_cell` turns
-the per-seed results of an attack and of its noise control (same seeds, so the RANSAC seed is paired) into
-eps*, eps*_noise, the advantage eps*_noise / eps*_attack with a bootstrap 95 % CI over seeds, the margin left
-where nothing up to :data:`EPS_MAX` breaks tracking, and the pooled curve.
+the per-seed results of an attack and of its noise control (paired by seed) into eps*, eps*_noise, the
+advantage eps*_noise / eps*_attack with its 95 % CI over seeds, the margin left where nothing up to
+:data:`EPS_MAX` breaks tracking, and the pooled curve. "Broken" is a verdict over :data:`MIN_FRAMES` frames or
+more: on fewer, one LOST frame is already more than 5 %, and the sentences say so.
 
 The bisection runs in log eps (:func:`advslam.report.stats.bisect_eps` on u = log(eps)): the advantage is a ratio, so
 eps* is wanted to a *relative* tolerance, and an eps* of 0.01 and one of 0.2 should be known equally well.
@@ -25,7 +26,7 @@ import numpy as np
 
 from advslam.errors import ConfigError, EvalError
 from advslam.slam.state import MAP_INITIALISED
-from advslam.report.stats import BreakPoint, bisect_eps, bootstrap_mean
+from advslam.report.stats import NON_NEGATIVE, BreakPoint, bisect_eps, mean_ci
 
 #: Tracking counts as broken when at least this fraction of the frames is LOST.
 LOST_FRACTION = 0.05
@@ -33,6 +34,10 @@ LOST_FRACTION = 0.05
 EPS_MAX = 0.30
 #: One grey level: a smaller eps rounds away on 8-bit frames, so the search starts here.
 EPS_MIN = 1 / 255
+#: Fewest frames over which "broken" (>= LOST_FRACTION LOST) means more than one or two unlucky frames.
+MIN_FRAMES = 100
+#: eps* to within this relative tolerance by default (issue 30: within 10 %).
+REL_TOL = 0.10
 
 
 @dataclass(frozen=True)
@@ -68,11 +73,15 @@ def frame_stats(frames_csv: str | Path) -> FrameStats:
 
 @dataclass
 class SeedBreakPoint:
-    """One seed's search: eps* (None: no eps <= eps_max broke tracking) and every eps it ran."""
+    """One seed's search: eps* (None: no eps <= eps_max broke tracking) and every eps it ran; ``monotone``
+    False when a budget broke tracking while a larger one did not, ``below_min`` when eps_min already broke
+    it (eps* <= eps_min)."""
 
     seed: int
     eps_star: float | None
     curve: dict[float, FrameStats] = field(default_factory=dict)
+    monotone: bool = True
+    below_min: bool = False
 
     @property
     def top(self) -> FrameStats:
@@ -86,12 +95,12 @@ def _grid_eps(u: float, eps_min: float, eps_max: float) -> float:
 
 
 def find_break_point(run_at: Callable[[float], FrameStats], *, seed: int = 0, threshold: float = LOST_FRACTION,
-                     eps_min: float = EPS_MIN, eps_max: float = EPS_MAX, rel_tol: float = 0.25) -> SeedBreakPoint:
-    """Bisect in log eps for the smallest eps in (eps_min, eps_max] whose run has >= ``threshold`` LOST frames.
+                     eps_min: float = EPS_MIN, eps_max: float = EPS_MAX, rel_tol: float = REL_TOL) -> SeedBreakPoint:
+    """Bisect in log eps for the smallest eps in [eps_min, eps_max] whose run has >= ``threshold`` LOST frames.
 
     ``run_at(eps)`` runs the attack at that budget and returns its :class:`FrameStats`. The result is within a
-    factor ``1 + rel_tol`` of eps* (above it: the reported eps* did break tracking); eps_max is tried first and
-    when it does not break, eps* is None.
+    factor ``1 + rel_tol`` of eps* (above it: the reported eps* did break tracking). Both ends are tried first
+    (:func:`advslam.report.stats.bisect_eps`): eps_max unbroken gives eps* = None, eps_min broken eps* = eps_min.
     """
     if not 0 < eps_min < eps_max:
         raise ConfigError(f"find_break_point: need 0 < eps_min < eps_max, got {eps_min}, {eps_max}")
@@ -108,14 +117,14 @@ def find_break_point(run_at: Callable[[float], FrameStats], *, seed: int = 0, th
     tol_u = math.log1p(rel_tol) / math.log(eps_max / eps_min)
     bp: BreakPoint = bisect_eps(lost_at, threshold, 0.0, 1.0, tol=tol_u)
     eps_star = None if bp.eps_star is None else _grid_eps(bp.eps_star, eps_min, eps_max)
-    return SeedBreakPoint(seed, eps_star, curve)
+    return SeedBreakPoint(seed, eps_star, curve, monotone=bp.monotone, below_min=bp.below_lo)
 
 
 def max_evaluations(rel_tol: float, eps_min: float = EPS_MIN, eps_max: float = EPS_MAX) -> int:
-    """The most runs :func:`find_break_point` makes: the largest budget, then one per bisection step until the
-    log-eps interval is within ``rel_tol`` (one run only when the largest budget does not break tracking)."""
+    """The most runs :func:`find_break_point` makes: both ends, then one per bisection step until the log-eps
+    interval is within ``rel_tol`` (two runs only when the largest budget does not break tracking)."""
     tol_u = math.log1p(rel_tol) / math.log(eps_max / eps_min)
-    return 1 + max(0, math.ceil(math.log2(1 / tol_u)))
+    return 2 + max(0, math.ceil(math.log2(1 / tol_u)))
 
 
 def _pooled_curve(points: Sequence[SeedBreakPoint], clean: Sequence[FrameStats]) -> list[dict]:
@@ -165,27 +174,39 @@ def summarize_cell(attack: Sequence[SeedBreakPoint], noise: Sequence[SeedBreakPo
                    min_inliers: int | None = None) -> dict:
     """One cell of the break-point table: eps*, eps*_noise, advantage with its 95 % CI, margin, curve.
 
-    The advantage is paired by seed (seed s of the attack against seed s of the noise control: the same RANSAC
-    seed) and its CI is the bootstrap over the per-seed ratios. Where the attack breaks tracking on every seed
-    and the noise does not on some, ``advantage`` is None and ``advantage_at_least`` says eps_max / eps*_attack.
+    The advantage is paired by seed (seed s of the attack against seed s of the noise control) and its CI is the
+    t interval over the per-seed ratios. Where the attack broke tracking on every seed:
+
+    - noise broke it on every seed too: ``advantage`` and ``ci95``;
+    - noise broke it on none (up to eps_max): ``advantage_at_least`` = eps_max / eps*_attack, a bound, no CI;
+    - noise broke it on some seeds only: the unbroken seeds' ratios are counted at eps_max / eps*_attack (each a
+      lower bound), so ``advantage`` and ``ci95`` are a lower bound, and ``noise_seeds_broken`` says how many.
     """
-    noise = list(noise or [])
+    noise = sorted(noise or [], key=lambda p: p.seed)
     if noise and sorted(p.seed for p in noise) != sorted(p.seed for p in attack):
         raise ConfigError(f"summarize_cell: attack seeds {[p.seed for p in attack]} and noise seeds "
                           f"{[p.seed for p in noise]} differ; pair each attacked search with the control's")
     eps_star, eps_noise = _eps_summary(attack), _eps_summary(noise)
+    frames = next((s.frames for p in attack for s in p.curve.values()), None)
     out: dict = {"eps_star": eps_star, "eps_star_noise": eps_noise, "advantage": None, "ci95": None,
+                 "advantage_lower_bound": False, "frames": frames,
                  "seeds": [p.seed for p in attack],
                  "eps_star_per_seed": [p.eps_star for p in attack],
-                 "eps_star_noise_per_seed": [p.eps_star for p in sorted(noise, key=lambda p: p.seed)] or None}
-    if eps_star is not None and eps_noise is not None:
+                 "eps_star_noise_per_seed": [p.eps_star for p in noise] or None,
+                 "noise_seeds_broken": sum(p.eps_star is not None for p in noise) if noise else None,
+                 "nonmonotone_seeds": [p.seed for p in attack if not p.monotone],
+                 "below_min_seeds": [p.seed for p in attack if p.below_min]}
+    if eps_star is not None and noise:
+        top = max(max(p.curve) for p in noise)
         by_seed = {p.seed: p.eps_star for p in noise}
-        ratios = [by_seed[p.seed] / p.eps_star for p in attack]
-        est = bootstrap_mean(ratios)
-        out["advantage"] = round(est.mean, 4)
-        out["ci95"] = None if math.isnan(est.low) else [round(est.low, 4), round(est.high, 4)]
-    elif eps_star is not None and noise:
-        out["advantage_at_least"] = round(max(max(p.curve) for p in noise) / eps_star, 4)
+        if out["noise_seeds_broken"] == 0:
+            out["advantage_at_least"] = round(top / eps_star, 4)
+        else:
+            ratios = [(by_seed[p.seed] or top) / p.eps_star for p in attack]
+            est = mean_ci(ratios, bounds=NON_NEGATIVE)
+            out["advantage"] = round(est.mean, 4)
+            out["ci95"] = None if math.isnan(est.low) else [round(est.low, 4), round(est.high, 4)]
+            out["advantage_lower_bound"] = out["noise_seeds_broken"] < len(noise)
     out["margin"] = _margin(attack, threshold, min_inliers)
     if noise:
         out["margin_noise"] = _margin(noise, threshold, min_inliers)
@@ -225,7 +246,7 @@ def attack_factories(front_end: str, steps: int, transfer: str = TRANSFER) -> di
 def break_point_table(seq_dir: str | Path, runs_dir: str | Path, *, frames: int = 30, start: int = 0,
                       seeds: Sequence[int] = (0, 1), profiles: Sequence[str] = ("orbslam2", "vo"),
                       features: Sequence[str] = ("xfeat",), attacks: Sequence[str] = ATTACKS,
-                      transfer: str = TRANSFER, steps: int = 10, rel_tol: float = 0.35,
+                      transfer: str = TRANSFER, steps: int = 10, rel_tol: float = REL_TOL,
                       log: Callable[[str], None] | None = None, record: list | None = None,
                       device: str = "cpu") -> dict:
     """``{profile: {front_end: {attack: summarize_cell(...)}}}``: for each seed s, the clean run, the noise
@@ -301,8 +322,11 @@ def table_rows(table: dict) -> list[dict]:
         low, high = c["ci95"] or (None, None)
         rows.append({**key, "eps_star": c["eps_star"], "eps_star_noise": c["eps_star_noise"],
                      "advantage": c["advantage"], "advantage_at_least": c.get("advantage_at_least"),
+                     "advantage_lower_bound": c.get("advantage_lower_bound", False),
                      "ci95_low": low, "ci95_high": high, "seeds": len(c["seeds"]),
                      "seeds_broken": sum(e is not None for e in c["eps_star_per_seed"]),
+                     "noise_seeds_broken": c.get("noise_seeds_broken"),
+                     "nonmonotone_seeds": len(c.get("nonmonotone_seeds", [])), "frames": c.get("frames"),
                      "margin_median_inliers": margin.get("median_inliers"),
                      "margin_p5_above_gate": margin.get("p5_inliers_above_gate")})
     return rows
@@ -315,26 +339,40 @@ def curve_rows(table: dict) -> list[dict]:
 
 def sentences(rows: Sequence[dict], seq_name: str) -> list[str]:
     """One sentence a row of :func:`table_rows`, numbers from the table: where tracking broke and the
-    advantage over the noise control, or the margin left where nothing up to EPS_MAX broke it."""
+    advantage over the noise control, or the margin left where nothing up to EPS_MAX broke it; with what
+    weakens it (fewer than :data:`MIN_FRAMES` frames, a non-monotone response, noise broken on some seeds)."""
     out = []
     for r in rows:
         head = f"{seq_name}, {r['profile']} / {r['features']}, {r['attack']}"
+        n = r.get("frames")
+        caveats = []
+        if n is not None and n < MIN_FRAMES:
+            caveats.append(f"over {n} frames one LOST frame is {100 / n:.2g} % LOST")
+        if r.get("nonmonotone_seeds"):
+            caveats.append(f"non-monotone on {r['nonmonotone_seeds']} seed(s): a budget broke tracking where a "
+                           "larger one did not, so there ε* is the smallest budget seen to break")
+        tail = f" ({'; '.join(caveats)})" if caveats else ""
         if r["eps_star"] is None:
             p5 = r["margin_p5_above_gate"]
             out.append(f"{head}: no ε ≤ {EPS_MAX:g} breaks tracking on every seed ({r['seeds_broken']}/{r['seeds']}"
                        f" seeds broke); at ε = {EPS_MAX:g} median inliers {r['margin_median_inliers']}"
-                       + (f", 5th percentile {abs(p5):g} {'above' if p5 >= 0 else 'below'} the LOST gate."
-                          if p5 is not None else "."))
+                       + (f", 5th percentile {abs(p5):g} {'above' if p5 >= 0 else 'below'} the LOST gate"
+                          if p5 is not None else "") + f"{tail}.")
             continue
         if r["attack"] == "noise":
-            out.append(f"{head}: ε* = {r['eps_star']:.3g} (mean over {r['seeds']} seeds).")
+            out.append(f"{head}: ε* = {r['eps_star']:.3g} (mean over {r['seeds']} seeds){tail}.")
         elif r["advantage"] is not None:
             ci = (f" (95 % CI {r['ci95_low']:.3g}–{r['ci95_high']:.3g})" if r["ci95_low"] is not None
                   else " (no CI)")
-            out.append(f"{head}: ε* = {r['eps_star']:.3g} against noise {r['eps_star_noise']:.3g}: "
-                       f"{r['advantage']:.3g}× advantage{ci}, {r['seeds']} seeds.")
+            if r.get("advantage_lower_bound"):
+                out.append(f"{head}: ε* = {r['eps_star']:.3g}; noise broke tracking on {r['noise_seeds_broken']} of "
+                           f"{r['seeds']} seeds, so the advantage, counting each unbroken seed at ε = {EPS_MAX:g}, is "
+                           f"at least {r['advantage']:.3g}×{ci}{tail}.")
+            else:
+                out.append(f"{head}: ε* = {r['eps_star']:.3g} against noise {r['eps_star_noise']:.3g}: "
+                           f"{r['advantage']:.3g}× advantage{ci}, {r['seeds']} seeds{tail}.")
         else:
             least = r.get("advantage_at_least")
-            out.append(f"{head}: ε* = {r['eps_star']:.3g} while noise never breaks tracking up to {EPS_MAX:g}"
-                       + (f": advantage ≥ {least:.3g}×." if least is not None else "."))
+            out.append(f"{head}: ε* = {r['eps_star']:.3g} while noise breaks tracking on no seed up to {EPS_MAX:g}"
+                       + (f": advantage ≥ {least:.3g}×" if least is not None else "") + f"{tail}.")
     return out

@@ -167,22 +167,28 @@ def compare(seq_dir: str | Path, *, eps: float = 0.03, steps: int = 10, frames: 
     return df
 
 
-def _estimate(values: Iterable[Any], prefix: str) -> dict:
-    from advslam.report.stats import bootstrap_mean
+def _estimate(values: Iterable[Any], prefix: str, bounds: tuple[float, float]) -> dict:
+    """Mean with its 95 % t interval over seeds, and the per-seed median and range."""
+    from advslam.report.stats import mean_ci
 
     vals = [float(v) for v in values if v is not None and pd.notna(v)]
     if not vals:
-        return {f"{prefix}mean": np.nan, f"{prefix}ci_low": np.nan, f"{prefix}ci_high": np.nan}
-    est = bootstrap_mean(vals).as_dict(prefix)
+        return {f"{prefix}{k}": np.nan for k in ("mean", "ci_low", "ci_high", "median", "min", "max")}
+    est = mean_ci(vals, bounds=bounds).as_dict(prefix)
     est.pop(f"{prefix}n")
-    return est
+    return {**est, f"{prefix}median": float(np.median(vals)), f"{prefix}min": min(vals), f"{prefix}max": max(vals)}
 
 
 def summarize(df: pd.DataFrame) -> pd.DataFrame:
     """One row per attack of :func:`compare`'s table, strongest first (lowest ratio to the control): median
     inliers, the per-seed ratio of median inliers to the luma-matched control's, LOST % (each a mean with its
-    bootstrap 95 % CI over seeds), the mean ATE RMSE, and ``goal_met`` (ratio <= :data:`GOAL_RATIO`) for the
-    white box."""
+    95 % CI over seeds, and the per-seed median and range), the mean ATE RMSE; the verdict of the attack's
+    median inliers against the control's by the one rule (:func:`advslam.report.stats.compare`: a deterministic
+    attack against the control's prediction interval, several seeds against Welch's CI) with its minimum
+    detectable effect; and ``goal_met`` for the white box: the ratio's whole CI at or below :data:`GOAL_RATIO`
+    (None with one seed: no CI)."""
+    from advslam.report.stats import NON_NEGATIVE, PERCENT, compare
+
     need = {"attack", "kind", "method", "surrogate", "seed", "median_inliers", "lost_pct", "ate_rmse"}
     if missing := need - set(df.columns):
         raise ConfigError(f"summarize: the table lacks the columns {sorted(missing)}; pass compare()'s table")
@@ -201,26 +207,56 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
         ratio = g["median_inliers"].to_numpy(float) / control.loc[g["seed"]].to_numpy(float)
         row = {"attack": name, "kind": g["kind"].iloc[0], "method": g["method"].iloc[0],
                "surrogate": g["surrogate"].iloc[0], "seeds": len(g),
-               **_estimate(g["median_inliers"], "median_inliers_"), **_estimate(ratio, "ratio_"),
-               **_estimate(g["lost_pct"], "lost_pct_"), "ate_rmse_mean": g["ate_rmse"].astype(float).mean()}
-        row["goal_met"] = bool(row["ratio_mean"] <= GOAL_RATIO) if row["kind"] == "white box" else None
+               **_estimate(g["median_inliers"], "median_inliers_", NON_NEGATIVE),
+               **_estimate(ratio, "ratio_", NON_NEGATIVE), **_estimate(g["lost_pct"], "lost_pct_", PERCENT),
+               "ate_rmse_mean": g["ate_rmse"].astype(float).mean()}
+        cmp = compare(g["median_inliers"].astype(float).tolist(), control.astype(float).tolist())
+        row.update({"verdict": cmp.verdict, "single_run": cmp.single, "verdict_reason": cmp.reason,
+                    "interval_low": None if cmp.interval is None else cmp.interval.low,
+                    "interval_high": None if cmp.interval is None else cmp.interval.high,
+                    "mde_inliers": cmp.mde})
+        row["goal_met"] = ((None if len(g) < 2 else bool(row["ratio_ci_high"] <= GOAL_RATIO))
+                           if row["kind"] == "white box" else None)
         out.append(row)
     return pd.DataFrame(out).sort_values("ratio_mean", kind="stable").reset_index(drop=True)
 
 
+#: compare()'s verdict on median inliers -> the sentence's words (fewer inliers is the attack working).
+_VERDICT_WORDS = {"smaller": "beyond noise", "larger": "weaker than noise (leaves more inliers)",
+                  "no effect": "no effect beyond noise"}
+
+
 def sentences(summary: pd.DataFrame, where: str) -> list[str]:
-    """One sentence per white-box or transfer attack of :func:`summarize`'s table, against the luma-matched
-    control: beyond noise when the per-seed ratio's 95 % CI lies below 1, weaker than noise when it lies above
-    (no verdict on one seed); ``where``
-    names the sequence, front end, profile and eps."""
+    """One sentence per white-box or transfer attack of :func:`summarize`'s table, quoting its columns: the
+    ratio of median inliers to the luma-matched control's (mean, 95 % CI, per-seed median and range), LOST %
+    likewise, and the verdict of :func:`summarize` with the interval it read and, for "no effect", the smallest
+    change it could have seen; ``where`` names the sequence, front end, profile and eps."""
     out = []
     for r in summary.itertuples():
         if r.kind not in ("white box", "transfer"):
             continue
-        ci = "" if r.seeds < 2 else f" [{r.ratio_ci_low:.2f}, {r.ratio_ci_high:.2f}]"
-        beyond = ("no verdict (1 seed)" if r.seeds < 2 else "beyond noise" if r.ratio_ci_high < 1 else
-                  "weaker than noise (leaves more inliers)" if r.ratio_ci_low > 1 else "no effect beyond noise")
-        goal = f"; goal ≤ {GOAL_RATIO:g} {'met' if r.goal_met else 'not met'}" if r.kind == "white box" else ""
-        out.append(f"{r.attack} ({r.kind}), {where}: median inliers {r.ratio_mean:.2f}{ci} of the luma-matched "
-                   f"control's, {r.lost_pct_mean:.1f} % LOST ({r.seeds} seeds): **{beyond}**{goal}")
+        many = r.seeds >= 2
+        ci = f" [{r.ratio_ci_low:.3g}, {r.ratio_ci_high:.3g}]" if many else ""
+        spread = (f" (per seed median {r.ratio_median:.3g}, range {r.ratio_min:.3g}–{r.ratio_max:.3g})"
+                  if many else "")
+        lost = (f"{r.lost_pct_mean:.1f} % LOST [{r.lost_pct_ci_low:.1f}, {r.lost_pct_ci_high:.1f}] (per seed median "
+                f"{r.lost_pct_median:.1f}, range {r.lost_pct_min:.1f}–{r.lost_pct_max:.1f})" if many else
+                f"{r.lost_pct_mean:.1f} % LOST")
+        if r.verdict == "no verdict":
+            said = f"no verdict ({r.verdict_reason})"
+        else:
+            said = _VERDICT_WORDS[r.verdict]
+            rule = ("against the control's 95 % prediction interval for one run"
+                    f" [{r.interval_low:.1f}, {r.interval_high:.1f}] inliers" if r.single_run else
+                    f"attack − control {r.interval_low:+.1f} to {r.interval_high:+.1f} inliers (Welch 95 % CI)")
+            said = f"**{said}** ({rule}"
+            said += (f"; it could have seen a change of ±{r.mde_inliers:.1f} inliers)" if r.verdict == "no effect"
+                     else ")")
+        goal = ""
+        if r.kind == "white box":
+            goal = ("; goal ≤ {g:g}: no verdict (one seed)" if r.goal_met is None else
+                    "; goal ≤ {g:g} met (the whole CI)" if r.goal_met else
+                    "; goal ≤ {g:g} not met (CI up to {h:.3g})").format(g=GOAL_RATIO, h=r.ratio_ci_high)
+        out.append(f"{r.attack} ({r.kind}), {where}: median inliers {r.ratio_mean:.3g}{ci} of the luma-matched "
+                   f"control's{spread}, {lost}, {r.seeds} seeds: {said}{goal}")
     return out
