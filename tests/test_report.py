@@ -237,28 +237,50 @@ def test_readme_has_findings_paper_vs_project_and_limitations(tmp_path: Path) ->
         assert section in readme
     assert "**no effect beyond noise** (`02_all_frames`)" in readme
     assert "Sequences run: synthetic (150 frames)" in readme
-    assert "not in the study · 0.011 m" in readme  # this project's value beside the grid
-    assert "fr1_room: paper not available offline · here not run" in readme
+    assert "fr1_360 → fr1_rpy head200" in readme and "0.21 m · not run" in readme  # every paper cell shown
+    assert "not available offline" not in readme
 
 
-def test_reference_cells_are_numbers_or_null_and_a_filled_cell_is_shown(tmp_path: Path) -> None:
+def test_every_cell_of_the_papers_tables_stands_beside_its_analogues_value(tmp_path: Path) -> None:
+    import yaml
+
+    from advslam.errors import DataError
+    from advslam.report import paper
+
+    ref = paper.load_reference()
+    cells = [v for t in ref["tables"].values() for row in t["rows"].values()
+             for v in [row["baseline"], *(x for s in ref["schedules"] for x in row[s])]]
+    assert len(cells) == 2 * 5 * (1 + 3 * 5) and all(isinstance(v, (int, float)) for v in cells)
+    assert set(ref["analogues"]) == set(ref["sequences"])
+    results = _grid(0.011, [0.01, 0.012])
+    for job in results["jobs"].values():  # the grid's runs on the analogue of fr1_desk
+        for r in job["scraps"]["all_frames"]:
+            r["sequence"] = "fr1_xyz_head150"
+    df = paper.comparison_tables(results, ref)["table1_ate_m"]
+    assert df.loc["All-frames, fr1_desk", "eps=0.1"] == "0.04 m · 0.011 m"
+    assert df.loc["All-frames, fr1_desk", "here"] == "fr1_xyz_head150"
+    assert df.loc["All-frames, fr1_360", "eps=0.1"] == f"0.39 m · {paper.NOT_RUN}"
+    del ref["analogues"]["fr1_room"]
+    (tmp_path / "ref.yaml").write_text(yaml.safe_dump(ref))
+    with pytest.raises(DataError, match="ref.yaml: analogues: no entry for \\['fr1_room'\\]"):
+        paper.load_reference(tmp_path / "ref.yaml")
+
+
+def test_the_reference_is_a_faithful_copy_of_the_shared_paper_numbers(shared) -> None:
+    import hashlib
+
     import yaml
 
     from advslam.report import paper
 
+    shared = shared("paper/gkeka_published_results.yaml")
     ref = paper.load_reference()
-    cells = [v for t in ref["tables"].values() for k, rows in t.items() if k not in ("title", "unit")
-             for row in rows.values() for v in row.values()]
-    assert cells and all(v is None or isinstance(v, (int, float)) for v in cells)
-    ex = ref["time_adaptive_example"]
-    assert ex["sequence"] in ref["sequences"] and ex["eps"] in ref["eps"]
-    # A user with the paper fills in a cell: it shows beside this project's value (here: not run).
-    ref["tables"]["table1_ate"]["all"]["fr1_room"][0.1] = 0.5
-    (tmp_path / "ref.yaml").write_text(yaml.safe_dump(ref))
-    tables = paper.comparison_tables(_grid(0.011, [0.01, 0.012]), paper.load_reference(tmp_path / "ref.yaml"))
-    df, empty = tables["table1_ate"]
-    assert df.loc["All-frames, fr1_room", "eps=0.1"] == f"{0.5:.4g} m · {paper.NOT_RUN}"
-    assert "All-frames, fr1_room" not in empty and "All-frames, fr1_desk" in empty
+    assert hashlib.sha256(shared.read_bytes()).hexdigest() == ref["source_sha256"]
+    src = yaml.safe_load(shared.read_text())
+    for name in ("table1_ate_m", "table2_untracked_pct"):
+        assert ref["tables"][name]["rows"] == src[name]
+    for name in ("table3_yolo", "table4_dxslam_untracked_pct", "text", "eps", "sequences"):
+        assert ref[name] == src[name]
 
 
 # ---- the batch's wall time, the clean spread, the break points ----------------------------------------------

@@ -47,8 +47,8 @@ METRICS = ("ate_mean_origin_m", "ate_rmse_se3_m", "rpe_trans_rmse_m", "untracked
 SUMMARY = ("attacked_frac", "median_inliers", "mean_grey_rel_eps", "mean_linf", "mean_psnr_db", "mean_depth_linf_m",
            "mean_depth_mean_abs_m", "mean_depth_budget_m", "mean_depth_linf_sigma")
 #: The columns every run table is glued with (after the notebook's own leading columns).
-GLUE_COLUMNS = ("run", "method", "eps", "seed", "surrogate", "features", "ate_mean_origin_m", "ate_rmse_se3_m",
-                "untracked_pct", "attacked_frac", "median_inliers", "ate_increase_m", "code_version", "git_sha")
+GLUE_COLUMNS = ("run", "method", "eps", "seed", "surrogate", "features", "profile", "ate_mean_origin_m",
+                "ate_rmse_se3_m", "untracked_pct", "attacked_frac", "median_inliers", "ate_increase_m", "code_version", "git_sha")
 #: Columns glued for the report's provenance check but not shown in a notebook's body (its last cell has them).
 PROVENANCE_COLUMNS = ("code_version", "git_sha", "out_dir")
 
@@ -181,6 +181,7 @@ def run_grid(seq_dir: str | Path, attacks: Mapping[str, AttackConfig], runs_dir:
                "eps": 0.0 if a.method == "none" else a.eps, "seed": a.seed, "schedule": a.schedule,
                "rate": a.rate, "targeted": a.targeted, "modality": a.modality, "depth_sigma": a.depth_sigma,
                "surrogate": surrogate_name(a.surrogate), "features": features,
+               "profile": (slam_overrides or {}).get("profile", SlamConfig().profile),
                "slam_seed": (slam_overrides or {}).get("seed", SlamConfig().seed)}
         row.update({k: res.metrics.get(k) for k in METRICS})
         row.update({k: res.run.get("summary", {}).get(k) for k in SUMMARY})
