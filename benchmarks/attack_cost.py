@@ -2,8 +2,12 @@
 
 For one sequence, front end and profile, in one process and side by side: the clean run, the luma-matched noise
 control, FGSM from the MobileNetV2 TFLite with the perturbation bank cold (an empty cache) and then warm (a
-second ε: the same gradients, read back), and the white-box PGD-10 on the front end's own match loss (random
-start). Each run is the whole ``advslam attack``/``baseline`` work (``run_experiment``: the surrogate loaded,
+second ε: the same gradients, read back), FGSM on every other frame (Rate 1/2) with the bank warm, and the
+white-box PGD-10 on the front end's own match loss (random start). The clean run twice more: with the
+recorded frames' features read from the feature cache (:mod:`advslam.slam.feature_cache`, filled by the
+warm-up), and once more at the end with them computed afresh, like the first, to bracket the host's drift. Every
+attacked run shares recorded frames' features too (the default), which matters only where a schedule leaves
+frames unattacked. Each run is the whole ``advslam attack``/``baseline`` work (``run_experiment``: the surrogate loaded,
 frames read, perturbed, tracked, evaluated, written), and each is split per frame into
 
 - ``gradient``: the bank's surrogate work (forward + backward passes),
@@ -43,17 +47,23 @@ STAGES = {"front end": ["t_features"], "tracking": ["t_matching", "t_pnp"], "odo
           "BA": ["t_ba"]}
 
 
-def runs(features: str) -> dict[str, tuple[AttackConfig, str]]:
-    """name -> (attack, cache): the cache each run sees (``cold``: a fresh one; ``shared``: the FGSM runs')."""
+def runs(features: str) -> dict[str, tuple[AttackConfig, str, bool]]:
+    """name -> (attack, cache, shared features): the cache each run sees (``cold``: a fresh one; ``shared``: the
+    FGSM runs'), and whether recorded frames' features come from the feature cache (warmed before the first
+    run). The clean runs that every ratio divides by compute their features afresh, as the attacked frames must."""
     mnv2 = resolve_surrogate("default")
     return {
-        "clean": (AttackConfig(), "shared"),
-        "noise": (AttackConfig(method="noise", eps=0.10, channels="shared", seed=0), "shared"),
-        "fgsm cold": (AttackConfig(method="fgsm", surrogate=mnv2, eps=0.10), "shared"),
-        "fgsm warm": (AttackConfig(method="fgsm", surrogate=mnv2, eps=0.15), "shared"),
+        "clean": (AttackConfig(), "shared", False),
+        "clean, features shared": (AttackConfig(), "shared", True),
+        "noise": (AttackConfig(method="noise", eps=0.10, channels="shared", seed=0), "shared", True),
+        "fgsm cold": (AttackConfig(method="fgsm", surrogate=mnv2, eps=0.10), "shared", True),
+        "fgsm warm": (AttackConfig(method="fgsm", surrogate=mnv2, eps=0.15), "shared", True),
+        # every other frame attacked (bank warm), the rest recorded: their features come from the cache
+        "rate 1/2 fgsm warm, features shared": (AttackConfig(method="fgsm", surrogate=mnv2, eps=0.10,
+                                                             schedule="rate", rate="1/2"), "shared", True),
         "whitebox pgd-10": (AttackConfig(method="pgd", surrogate=f"feature:{features}:match", eps=0.03, steps=10,
-                                         random_start=True, seed=0), "cold"),
-        "clean again": (AttackConfig(), "shared"),  # brackets the others: the host's drift shows here
+                                         random_start=True, seed=0), "cold", True),
+        "clean again": (AttackConfig(), "shared", False),  # brackets the others: the host's drift shows here
     }
 
 
@@ -115,13 +125,19 @@ def main() -> None:
     table = {}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        # Start-up once, outside every figure (imports, the front end's weights, the BA worker's first start).
-        run_experiment(seq, AttackConfig(), tmp / "warm-up", features=args.features, max_frames=3, start=args.start,
-                       slam_overrides=overrides, progress=False, force=True)
-        for name, (attack, cache) in runs(args.features).items():
+        # Start-up once, outside every figure (imports, the front end's weights, the BA worker's first start),
+        # which also fills the feature cache with the recorded frames (the cache lives under ADVSLAM_CACHE).
+        os.environ["ADVSLAM_FEATURE_CACHE"] = "1"
+        for cache in ("shared", "cold"):
+            os.environ["ADVSLAM_CACHE"] = str(tmp / f"cache-{cache}")
+            run_experiment(seq, AttackConfig(), tmp / f"warm-up-{cache}", features=args.features,
+                           max_frames=args.frames, start=args.start, slam_overrides=overrides, progress=False,
+                           force=True)
+        for name, (attack, cache, shared) in runs(args.features).items():
             if name in args.skip:
                 continue
-            os.environ["ADVSLAM_CACHE"] = str(tmp / ("cache-" + (name if cache == "cold" else "shared")))
+            os.environ["ADVSLAM_CACHE"] = str(tmp / f"cache-{cache}")
+            os.environ["ADVSLAM_FEATURE_CACHE"] = "1" if shared else "0"
             out = tmp / name.replace(" ", "_")
             t = time.perf_counter()
             res = run_experiment(seq, attack, out, features=args.features, max_frames=args.frames, start=args.start,

@@ -47,10 +47,15 @@ class Frame:
     pose: np.ndarray | None  #: 4x4 camera-to-world groundtruth, or None where there is none
     rgb_path: Path | None = None
     depth_path: Path | None = None
+    #: ``rgb`` is the image as decoded from ``rgb_path`` (False once an attack swapped in another): what
+    #: runs may share the front end's features of (:mod:`advslam.slam.feature_cache`)
+    recorded: bool = True
 
     def replace(self, **changes) -> "Frame":
         """A copy with some fields changed (the attack code swaps in perturbed images)."""
         d = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        if "rgb" in changes and changes["rgb"] is not self.rgb:
+            d["recorded"] = False
         d.update(changes)
         return Frame(**d)
 

@@ -19,5 +19,6 @@ module                      ORB-SLAM2 counterpart
 ``records``, ``run``        the trajectory ORB-SLAM2 saves (``SaveTrajectoryTUM``), here with per-frame records
 ``odometry``, ``shutter``   none: dense RGB-D refinement (profile ``full``) and rolling-shutter rectification
 ``profiles``                none: which stages a run uses (``full``, ``orbslam2``, ``vo``)
+``feature_cache``           none: a recorded frame's features computed once, shared by every run that sees it
 ==========================  ===========================================================================
 """

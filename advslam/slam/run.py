@@ -141,11 +141,13 @@ def _with_progress(frames, config: SlamConfig, hooks: list):
 
 def run_slam(frames: Sequence[Frame] | Iterable[Frame], camera: Camera, config: SlamConfig | None = None,
              out_dir: str | Path | None = None, gt_path: str | Path | None = None, progress: bool = True,
-             on_record: Callable[[int, FrameRecord], None] | None = None, prefetch: bool = False) -> SlamResult:
+             on_record: Callable[[int, FrameRecord], None] | None = None, prefetch: bool = False,
+             share_features: bool = False) -> SlamResult:
     """Track ``frames`` and record the run: ``result.metrics`` always; with ``out_dir`` (an existing
     directory, written in place: callers stage it, see :mod:`advslam.core.rundir`) also ``frames.csv``,
     ``trajectory.txt`` and ``metrics.json``. ``gt_path`` defaults to the sequence's groundtruth when
-    ``frames`` is a TumSequence; ``on_record`` and ``prefetch`` as in :func:`~advslam.slam.system.track`."""
+    ``frames`` is a TumSequence; ``on_record``, ``prefetch`` and ``share_features`` as in
+    :func:`~advslam.slam.system.track`."""
     config = config or SlamConfig()
     root = getattr(frames, "root", None)
     if gt_path is None and getattr(frames, "groundtruth_path", None) is not None and frames.groundtruth_path.is_file():
@@ -161,7 +163,7 @@ def run_slam(frames: Sequence[Frame] | Iterable[Frame], camera: Camera, config: 
             hook(index, rec)
 
     try:
-        result = track(source, camera, config, on_record=observe, prefetch=prefetch)
+        result = track(source, camera, config, on_record=observe, prefetch=prefetch, share_features=share_features)
     finally:
         if log is not None:
             log.close()

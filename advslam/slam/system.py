@@ -60,15 +60,22 @@ def _one_blas_thread():
 class Slam:
     """Online RGB-D SLAM: feed frames in order with :meth:`process`, read :meth:`result` at any time."""
 
-    def __init__(self, camera: Camera, config: SlamConfig | None = None, loop: LoopCloser | None = None):
+    def __init__(self, camera: Camera, config: SlamConfig | None = None, loop: LoopCloser | None = None,
+                 share_features: bool = False):
         """``loop``: a loop closer (:class:`~advslam.slam.loophook.LoopCloser`), called when the profile
-        has loop closure."""
+        has loop closure. ``share_features``: read recorded frames' features from the feature cache
+        (:mod:`advslam.slam.feature_cache`; the same bits, computed once for every run)."""
         self.config = config or SlamConfig()
         c = self.config
         # Without compensation the tracker sees a global shutter: one switch for keypoints and odometry.
         self.camera = camera if c.rolling_shutter else dataclasses.replace(camera, readout_s=0.0)
         self.extractor = make_extractor(c.features, top_k=c.top_k, threshold=c.threshold,
                                         num_threads=c.num_threads)
+        self.feature_cache = None
+        if share_features:
+            from advslam.slam.feature_cache import FeatureCache
+
+            self.feature_cache = FeatureCache(self.extractor)
         self.odometry = None
         if c.use_odometry:
             from advslam.slam.odometry import RgbdOdometry
@@ -104,7 +111,8 @@ class Slam:
         one is tracked (``prefetch``), which also takes the pyramid's ~2.5 ms off the tracking path."""
         self._check_frame(frame)
         t = time.perf_counter()
-        feats = self.extractor(frame.rgb)  # the front end keeps its threads (torch, OpenCV)
+        shared = self.feature_cache is not None and frame.recorded
+        feats = (self.feature_cache if shared else self.extractor)(frame.rgb)  # keeps its threads (torch, OpenCV)
         seconds = time.perf_counter() - t
         # A rolling shutter's frame is rectified with the tracker's rate, known only when its turn comes.
         odo = None if self.odometry is None or self.camera.readout_s else self.odometry.prepare(frame.rgb, frame.depth)
@@ -209,18 +217,19 @@ def lookahead(slam: Slam, frames: Iterable[Frame]) -> Iterator[tuple[Frame, Futu
 
 def track(frames: Sequence[Frame] | Iterable[Frame], camera: Camera, config: SlamConfig | None = None, *,
           on_record: Callable[[int, FrameRecord], None] | None = None, loop: LoopCloser | None = None,
-          prefetch: bool = False) -> SlamResult:
+          prefetch: bool = False, share_features: bool = False) -> SlamResult:
     """Run the tracker over ``frames`` and return its records and trajectory; no file is read or written here
     (:mod:`advslam.slam.run` records and evaluates). ``on_record(index, record)`` is called after each frame,
     before the next one is read: the run log streams rows this way, and the online attack schedules observe
     SLAM's per-frame time. ``prefetch``: extract each next frame's features beside tracking
     (:func:`lookahead`: the same result, sooner when a core is free); it reads the source one frame early,
-    so only for a source that does not react to ``on_record``."""
+    so only for a source that does not react to ``on_record``. ``share_features``: as in :class:`Slam`; not for
+    a source that reacts to the SLAM's per-frame time, which a cached frame would shorten."""
     config = config or SlamConfig()
     if hasattr(frames, "__len__") and len(frames) < 2:
         raise SlamError(f"the sequence has {len(frames)} frame(s); SLAM needs at least 2 "
                         "(check --start / --max-frames)")
-    slam = Slam(camera, config, loop=loop)
+    slam = Slam(camera, config, loop=loop, share_features=share_features)
     source = lookahead(slam, frames) if prefetch else ((f, None) for f in frames)
     with contextlib.closing(source):  # on an error, the thread finishes its frame before this returns
         for frame, extracted in source:

@@ -32,6 +32,7 @@ from advslam.core.provenance import atomic_write_json, provenance, sha256_json
 from advslam.core.rundir import check_output_dir, staged
 from advslam.core.runkey import code_version, frames_sha256, spec_sha256
 from advslam.errors import ConfigError
+from advslam.slam import feature_cache
 
 __all__ = ["AttackConfig", "RunResult", "run_experiment", "run_params", "summarize"]
 
@@ -148,8 +149,11 @@ def run_experiment(seq_dir: str | Path, attack: AttackConfig, out_dir: str | Pat
                 source = tqdm(source, total=len(seq), unit="frame", desc=f"{attack.label}[{features}]")
             # The front end runs a frame ahead unless the schedule reacts to the last record (Time-Adaptive):
             # the same records either way (the features are the same bits), sooner.
+            # Recorded frames' features come from the feature cache, except where the schedule reacts to the
+            # SLAM's per-frame time, which a cached frame would shorten.
             result = track(source, seq.camera, cfg, on_record=on_record,
-                           prefetch=not schedule.reacts if prefetch is None else prefetch)
+                           prefetch=not schedule.reacts if prefetch is None else prefetch,
+                           share_features=feature_cache.enabled() and not schedule.reacts)
         metrics = slam_metrics(result, cfg, _gt(seq), seq.root)
         metrics.update(attack=dataclasses.asdict(attack), label=attack.label)
         result.metrics = metrics
