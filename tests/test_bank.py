@@ -92,6 +92,38 @@ def test_pgd_entries_match_the_attack_and_key_on_parameters(model, frames, tmp_p
     assert bank.stats["gradients"] > n
 
 
+def test_a_warm_started_pgd_stays_in_the_ball_and_chains_its_keys(model, frames, tmp_path):
+    bank = PerturbationBank(model, cache_root=tmp_path)
+    kw = dict(steps=2, alpha=0.01, random_start=True, warm_start=True, seed=3)
+    eps = 0.05
+    chain, prev = [], None
+    for i, f in enumerate(frames):
+        prev = bank.entry(f, "pgd", eps, frame_index=i, init=prev, **kw)
+        chain.append(prev)
+        assert np.abs(prev[0]).max() <= eps + 1e-6  # the start is projected too
+        x = f / 255.0
+        assert (x + prev[0] >= -2e-4).all() and (x + prev[0] <= 1 + 2e-4).all()  # float16 storage
+    # The first frame has no start to warm: the cold attack's (random start, same seed) to the float16 bit.
+    cold = bank.perturbation(frames[0], "pgd", eps, frame_index=0, steps=2, alpha=0.01, random_start=True, seed=3)
+    assert np.abs(chain[0][0] - cold).max() <= 2e-4
+    # Frame 1 started from frame 0's perturbation: the same PGD from that start, directly.
+    start = torch.from_numpy(chain[0][0]).permute(2, 0, 1)[None]
+    direct = PGD(model, eps, alpha=0.01, steps=2, random_start=True).perturbation(
+        to_tensor(frames[1]), None, [frame_generator(3, 1)], start)[0].permute(1, 2, 0).numpy()
+    assert (np.abs(chain[1][0] - direct) <= 2e-4).mean() > 0.999
+    # A frame's key names its start: another history, another entry; the same history is read back.
+    other = bank.entry(frames[1], "pgd", eps, frame_index=1, init=None, **kw)
+    assert other[1] != chain[1][1]
+    n = bank.stats["gradients"]
+    again, prev = [], None
+    for i, f in enumerate(frames):
+        prev = bank.entry(f, "pgd", eps, frame_index=i, init=prev, **kw)
+        again.append(prev[1])
+    assert again == [k for _, k in chain] and bank.stats["gradients"] == n
+    with pytest.raises(AttackError, match="no start to warm"):
+        FGSM(model, 0.1)(to_tensor(frames[0]), init=torch.zeros(1, 3, 48, 64))
+
+
 def test_keys_depend_on_frame_content_and_surrogate(model, frames, tmp_path):
     bank = PerturbationBank(model, cache_root=tmp_path)
     bank.perturbation(frames[0], "fgsm", 0.1)

@@ -114,12 +114,23 @@ class PerturbationBank:
         eps = check_eps(eps)
         if not get_method(method).surrogate:
             return self._noise(rgb_uint8, method, eps, frame_index, seed, options)
+        return self.entry(rgb_uint8, method, eps, targeted=targeted, frame_index=frame_index, seed=seed,
+                          **options)[0]
+
+    def entry(self, rgb_uint8: np.ndarray, method: str, eps: float, *, targeted: bool = False,
+              frame_index: int = 0, seed: int = 0, init: tuple[np.ndarray, str] | None = None,
+              **options) -> tuple[np.ndarray, str]:
+        """:meth:`perturbation` of a gradient method, and the key of its entry. ``init = (delta, key)``
+        starts an iterative attack from another entry's perturbation (PGD's warm start: the previous attacked
+        frame's); that entry's key is part of this one's, so a warm-started chain is reused only when every
+        frame before it was the same."""
+        eps = check_eps(eps)
         (req,) = self._requests([(frame_index, rgb_uint8)], method, eps, targeted=targeted, seed=seed,
-                                options=options)
+                                options=options, init_key=None if init is None else init[1])
         payload = self._load(req)
         if payload is None:
-            payload = self._compute([req], options)[0]
-        return self._delta(req, payload)
+            payload = self._compute([req], options, init=None if init is None else init[0])[0]
+        return self._delta(req, payload), req.key
 
     @staticmethod
     def surrogate_free(rgb_uint8: np.ndarray, method: str, eps: float, *, targeted: bool = False,
@@ -201,7 +212,7 @@ class PerturbationBank:
     # ---- keys and storage --------------------------------------------------------------------------
 
     def _requests(self, items: list[tuple[int, np.ndarray]], method: str, eps: float, *, targeted, seed,
-                  options) -> list[_Request]:
+                  options, init_key: str | None = None) -> list[_Request]:
         # Build the attack once to validate and resolve defaults (e.g. alpha) into the key.
         attack = make_attack(self.surrogate, method, eps, **options)
         params = {"method": method, **attack.params()}
@@ -222,6 +233,8 @@ class PerturbationBank:
             # The generator is seeded by (seed, frame index): both are in the key when they matter.
             entry = {"code": CODE_VERSION, "surrogate": self.surrogate_key, "frame": sha, "attack": params,
                      "target": target, "seed": None if rseed is None else [rseed, int(frame_index)]}
+            if init_key is not None:
+                entry["init"] = init_key
             req.key = sha256_json(entry)
             req.path = self.root / f"{sha[:24]}-{method}-{req.key[:16]}.npz"
             reqs.append(req)
@@ -265,8 +278,9 @@ class PerturbationBank:
 
     # ---- computing ---------------------------------------------------------------------------------
 
-    def _compute(self, reqs: list[_Request], options: dict) -> list[dict]:
-        """Run one batch through the surrogate, store every entry, return the payloads."""
+    def _compute(self, reqs: list[_Request], options: dict, init: np.ndarray | None = None) -> list[dict]:
+        """Run one batch through the surrogate, store every entry, return the payloads (``init``: the start
+        of a one-frame batch, HxWx3)."""
         t0 = time.perf_counter()
         r0 = reqs[0]
         attack = make_attack(self.surrogate, r0.method, r0.eps, **options)
@@ -279,7 +293,8 @@ class PerturbationBank:
             payloads = [_pack_sign(s) for s in sign]
         else:
             gens = [frame_generator(r.seed, r.frame_index) for r in reqs] if r0.seed is not None else None
-            delta = attack.perturbation(x, target, gens).permute(0, 2, 3, 1).cpu().numpy()
+            start = None if init is None else torch.from_numpy(np.ascontiguousarray(init)).to(x).permute(2, 0, 1)[None]
+            delta = attack.perturbation(x, target, gens, start).permute(0, 2, 3, 1).cpu().numpy()
             payloads = [{"delta16": d.astype(np.float16)} for d in delta]
         self.stats["gradients"] += attack.n_gradients
         self.stats["gradient_s"] += time.perf_counter() - t0

@@ -47,6 +47,8 @@ class Attack:
 
     #: Whether the attack draws random numbers (random start, input diversity); seeds then matter.
     stochastic = False
+    #: Whether the attack can start from a given perturbation (``init``) instead of the clean image.
+    warm_startable = False
 
     def __init__(self, surrogate: torch.nn.Module, eps: float):
         self.surrogate = surrogate
@@ -82,12 +84,19 @@ class Attack:
         raise NotImplementedError
 
     def __call__(self, x: torch.Tensor, target: torch.Tensor | None = None,
-                 generator: torch.Generator | None = None) -> torch.Tensor:
-        """The adversarial batch (float, in [0, 1], within ``eps`` of ``x``)."""
+                 generator: torch.Generator | None = None, init: torch.Tensor | None = None) -> torch.Tensor:
+        """The adversarial batch (float, in [0, 1], within ``eps`` of ``x``). ``init``: a perturbation to
+        start from (iterative attacks only: :attr:`warm_startable`), e.g. the previous frame's."""
         self._check_input(x)
-        return self.forward(x.detach(), target, generator)
+        if init is None:
+            return self.forward(x.detach(), target, generator)
+        if not self.warm_startable:
+            raise AttackError(f"{type(self).__name__} takes one step from the clean image: it has no start to warm")
+        if init.shape != x.shape:
+            raise AttackError(f"a start of shape {tuple(init.shape)} for images of shape {tuple(x.shape)}")
+        return self.forward(x.detach(), target, generator, init=init.detach())
 
     def perturbation(self, x: torch.Tensor, target: torch.Tensor | None = None,
-                     generator: torch.Generator | None = None) -> torch.Tensor:
+                     generator: torch.Generator | None = None, init: torch.Tensor | None = None) -> torch.Tensor:
         """``attack(x) - x``: the perturbation, in [-eps, eps]."""
-        return self(x, target, generator) - x
+        return self(x, target, generator, init) - x

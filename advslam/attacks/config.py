@@ -31,6 +31,9 @@ class AttackConfig:
     steps: int | None = None  #: iterative methods; None = the method's default
     alpha: float | None = None  #: iterative step; None = the method's default
     random_start: bool = False
+    #: PGD: start each attacked frame from the previous attacked frame's perturbation (the first from the random
+    #: or clean start); consecutive frames are nearly the same image, so fewer steps may reach as far
+    warm_start: bool = False
     seed: int = 0  #: seeds everything random of the run: noise, random starts, input diversity, target labels
     block: int | None = None  #: noise control: constant over BxB blocks (None = 1)
     channels: str | None = None  #: noise control: "independent" (None) or "shared" across RGB
@@ -91,11 +94,14 @@ class AttackConfig:
             raise ConfigError("the rate schedule needs rate=F (F = 1, 1/2, ..., 1/7)")
         if self.schedule in ("spatial", "spatial-random") and not self.detector:
             raise ConfigError("the spatial schedule needs a detector spec (darknet:CFG:WEIGHTS, onnx:PATH, oracle)")
+        if self.warm_start and self.modality != "rgb":
+            raise ConfigError(f"warm_start chains the RGB perturbations of consecutive frames; modality "
+                              f"{self.modality!r} attacks depth too: use modality='rgb' or drop warm_start")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError(f"seed={self.seed!r} must be a whole number >= 0")
 
     def _option_values(self) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in ("steps", "alpha", "random_start", "block", "channels")}
+        return {k: getattr(self, k) for k in ("steps", "alpha", "random_start", "warm_start", "block", "channels")}
 
     def attack_options(self) -> dict[str, Any]:
         """The options this config gives its method (unset ones left out: the method's defaults apply)."""

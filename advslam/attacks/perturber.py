@@ -31,6 +31,8 @@ class Perturber:
             surrogate = load_surrogate(attack.surrogate, resolution=attack.resolution, device=device)
         self.bank = PerturbationBank(surrogate, device=device) if surrogate is not None else None
         self._options = attack.attack_options()
+        #: (delta, bank key) of the last attacked frame: where a warm-started PGD starts the next one
+        self._warm: tuple[np.ndarray, str] | None = None
 
     @property
     def gradients(self) -> int:
@@ -42,6 +44,10 @@ class Perturber:
         from advslam.attacks.bank import PerturbationBank
 
         a = self.attack
+        if a.warm_start:
+            self._warm = self.bank.entry(image, a.method, a.eps, targeted=a.targeted, frame_index=index, seed=a.seed,
+                                         init=self._warm, **self._options)
+            return self._warm[0]
         source = self.bank.perturbation if self.bank is not None else PerturbationBank.surrogate_free
         return source(image, a.method, a.eps, targeted=a.targeted, frame_index=index, seed=a.seed,
                       **self._options)

@@ -35,8 +35,10 @@ def _per_sample(x: torch.Tensor, generator: Generators) -> list[tuple[int, torch
 class PGD(Attack):
     """Projected gradient descent on the L-infinity ball, optionally from a uniform random start."""
 
+    warm_startable = True
+
     def __init__(self, surrogate: torch.nn.Module, eps: float, alpha: float | None = None, steps: int = 10,
-                 random_start: bool = False):
+                 random_start: bool = False, warm_start: bool = False):
         super().__init__(surrogate, eps)
         self.steps = check_steps(steps)
         # Default step eps / 4 (torchattacks' 2/255 at 8/255; Madry et al.'s 2.5 eps / steps at 10 steps): a walk
@@ -44,9 +46,15 @@ class PGD(Attack):
         self.alpha = check_alpha(alpha if alpha is not None else self.eps / 4)
         self.random_start = bool(random_start)
         self.stochastic = self.random_start
+        # Warm start (the perturber's: each frame starts from the previous attacked frame's perturbation, the
+        # first from the random or clean start). Here only a flag in the key: the start arrives as ``init``.
+        self.warm_start = bool(warm_start)
 
     def params(self) -> dict:
-        return {"eps": self.eps, "alpha": self.alpha, "steps": self.steps, "random_start": self.random_start}
+        out = {"eps": self.eps, "alpha": self.alpha, "steps": self.steps, "random_start": self.random_start}
+        if self.warm_start:  # only when set: every cold entry keeps the key it had
+            out["warm_start"] = True
+        return out
 
     def _start(self, x: torch.Tensor, generator: Generators) -> torch.Tensor:
         if not self.random_start:
@@ -69,9 +77,9 @@ class PGD(Attack):
         return x_adv
 
     def forward(self, x: torch.Tensor, target: torch.Tensor | None = None,
-                generator: Generators = None) -> torch.Tensor:
+                generator: Generators = None, init: torch.Tensor | None = None) -> torch.Tensor:
         ctx = self.surrogate.prepare(x, target)
-        x_adv = self._start(x, generator)
+        x_adv = self._start(x, generator) if init is None else self._project(x + init, x)
         state: dict = {}
         for _ in range(self.steps):
             grad = self._gradient_at(x_adv, ctx, generator)

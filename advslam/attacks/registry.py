@@ -52,8 +52,9 @@ _ITERATIVE_OPTIONS = ("steps", "alpha", "random_start")
 #: Every method, in help order. A new attack is one class plus one line here.
 METHODS: dict[str, Method] = {m.name: m for m in (
     Method("fgsm", "advslam.attacks.fgsm:FGSM", "one signed-gradient step of size eps (the study's attack)"),
-    Method("pgd", "advslam.attacks.pgd:PGD", "projected gradient descent, optional random start",
-           iterative=True, options=_ITERATIVE_OPTIONS),
+    Method("pgd", "advslam.attacks.pgd:PGD", "projected gradient descent, optional random start, optional warm "
+           "start from the previous attacked frame's perturbation", iterative=True,
+           options=(*_ITERATIVE_OPTIONS, "warm_start")),
     Method("mifgsm", "advslam.attacks.pgd:MIFGSM", "momentum iterative FGSM (Dong et al., 2018)",
            iterative=True, options=(*_ITERATIVE_OPTIONS, "decay")),
     Method("difgsm", "advslam.attacks.pgd:DIFGSM", "diverse-inputs (M-)I-FGSM (Xie et al., 2019)",

@@ -40,6 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=positive, default=None, help="iterations of an iterative method (its default: 10)")
     p.add_argument("--alpha", type=float, default=None, help="step of an iterative method (its default)")
     p.add_argument("--random-start", action="store_true", help="iterative methods: uniform start in the eps-ball")
+    p.add_argument("--warm-start", action="store_true",
+                   help="pgd: start each attacked frame from the previous attacked frame's perturbation")
     p.add_argument("--seed", type=non_negative, default=0,
                    help="seeds noise, random starts, input diversity and target labels")
     p.add_argument("--block", type=positive, default=None, help="noise: constant over BxB blocks (default 1)")
@@ -87,7 +89,8 @@ def _attack(args: argparse.Namespace) -> int:
     from advslam.attacks.config import AttackConfig
 
     attack = AttackConfig(method=args.method, surrogate=args.surrogate, eps=args.eps, targeted=args.targeted,
-                          steps=args.steps, alpha=args.alpha, random_start=args.random_start, seed=args.seed,
+                          steps=args.steps, alpha=args.alpha, random_start=args.random_start,
+                          warm_start=args.warm_start, seed=args.seed,
                           block=args.block, channels=args.channels, resolution=args.resolution,
                           schedule=args.schedule, rate=args.rate, phase=args.phase, window=args.window,
                           signal=args.signal, detector=args.detector, count=args.count,
