@@ -381,3 +381,14 @@ def test_time_adaptive_example_compares_all_frames_only_on_the_same_frames() -> 
     other = {"jobs": {**same["jobs"], "02": job("02_all_frames", "all_frames", "all", 150, 0.03)}}
     line = "\n".join(headline_lines(other, ref))
     assert "not run on the same first 60 frames (on first 150 frames: 0.03 m)" in line
+
+
+def test_findings_quote_the_verdicts_of_the_break_points_white_box_and_features_notebooks() -> None:
+    from advslam.report import findings
+
+    said = ["fr1_rpy_head200, orbslam2 / xfeat, whitebox: ε* = 0.031 ..."]
+    results = {"jobs": {"10": {"notebook": "10_breakpoints", "parameters": {}, "scraps": {"conclusion": said}},
+                        "02": {"notebook": "02_all_frames", "parameters": {},
+                               "scraps": {"conclusion": ["not quoted: its runs are findings of their own"]}}}}
+    text = "\n".join(findings.findings_markdown(results))
+    assert f"- {said[0]} (`10_breakpoints`)" in text and "not quoted" not in text

@@ -199,11 +199,32 @@ def findings_markdown(results: dict) -> list[str]:
              "had 80 % power to see. A control of one seed, or whose seeds all agree, has no spread and gives no "
              "verdict. "
              "Sentences and rule: `advslam/report/findings.py`; numbers: the scraps of the notebook named.", ""]
+    verdicts = notebook_verdicts(results)
     if not found:
-        return lines + ["_no attack with a noise control in these results_", ""]
+        return lines + ["_no attack with a noise control in these results_", "", *verdicts]
     counts = pd.Series([f.verdict for f in found]).value_counts()
     lines.append("Verdicts: " + ", ".join(f"{n} × {v}" for v, n in counts.items()) + f" (of {len(found)}).")
     lines.append("")
     lines += calibration_lines(found)
     lines += [f"- {f.sentence}" for f in found]
-    return lines + [""]
+    return lines + ["", *verdicts]
+
+
+#: Notebooks whose verdicts are not run-grid findings: each states its own, in its ``conclusion`` scrap, by
+#: the rule of its module (``advslam.study.breakpoints.sentences``, ``advslam.study.whitebox.sentences``).
+VERDICT_NOTEBOOKS = {"06_features": "what the attack does to the front end's keypoints and matches",
+                     "10_breakpoints": "where tracking breaks (eps*), attack against noise",
+                     "11_whitebox_transfer": "the white box against the transfer attacks"}
+
+
+def notebook_verdicts(results: dict) -> list[str]:
+    """The verdicts of :data:`VERDICT_NOTEBOOKS`, quoted from each job's ``conclusion`` scrap."""
+    out = []
+    for job, entry in sorted(results["jobs"].items()):
+        what = VERDICT_NOTEBOOKS.get(entry["notebook"])
+        said = entry["scraps"].get("conclusion")
+        if what is None or not isinstance(said, list) or not said:
+            continue
+        out += [f"**{entry['notebook']}** (job `{job}`): {what}.", ""]
+        out += [f"- {line} (`{entry['notebook']}`)" for line in said] + [""]
+    return out
