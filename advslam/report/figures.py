@@ -183,10 +183,11 @@ def moving_average(frames: pd.DataFrame, signal: str = "wall", window: int | Non
 
 
 def time_adaptive_figure(run_dir: str | Path, clean_dir: str | Path | None = None, gt_path: str | Path | None = None,
-                         window: int | None = None, title: str = "") -> plt.Figure:
-    """Study's Fig. 5: per-frame SLAM wall-clock time with the moving average the attack compares against,
-    the attacked frames shaded; the per-frame ATE of the attacked and (``clean_dir``) the clean run on a shared
-    axis; and the deterministic work count with its own moving average in a panel of its own."""
+                         window: int | None = None, title: str = "", signal: str = "wall") -> plt.Figure:
+    """Study's Fig. 5: per-frame SLAM wall-clock time with the moving average the attack compares against; the
+    per-frame ATE of the attacked and (``clean_dir``) the clean run on a shared axis; and the deterministic work
+    count with its own moving average in a panel of its own. The attacked frames are shaded on the panel of
+    the ``signal`` the schedule read (``wall`` or ``work``) only: they were picked by that one."""
     run_dir = Path(run_dir)
     frames = pd.read_csv(run_dir / "frames.csv")
     attacked = pd.read_csv(run_dir / "attack.csv").set_index("index")["attacked"].reindex(frames["index"]).fillna(0)
@@ -194,15 +195,19 @@ def time_adaptive_figure(run_dir: str | Path, clean_dir: str | Path | None = Non
     fig, axes = plt.subplots(rows, 1, figsize=(8.5, 2.4 * rows + 0.6), sharex=True)
     x = frames["index"].to_numpy()
     panels = [(axes[0], "t_total", "wall", "SLAM time per frame (s)"), (axes[-1], "work", "work", "work (count)")]
-    for ax, col, signal, ylabel in panels:
+    for ax, col, panel_signal, ylabel in panels:
         ax.plot(x, frames[col].astype(float), lw=0.8, label=f"per frame ({col})")
-        ax.plot(x, moving_average(frames, signal, window), lw=1.5,
+        ax.plot(x, moving_average(frames, panel_signal, window), lw=1.5,
                 label="moving average since the map's initialisation (frame i: compared with frame i-1)")
-        for idx in x[attacked.to_numpy() == 1]:
-            ax.axvspan(idx - 0.5, idx + 0.5, color="tab:red", alpha=0.15, lw=0)
+        if panel_signal == signal:
+            for idx in x[attacked.to_numpy() == 1]:
+                ax.axvspan(idx - 0.5, idx + 0.5, color="tab:red", alpha=0.15, lw=0)
+        else:
+            ax.set_title("(not the schedule's signal: attacked frames not shaded here)", fontsize=8)
         ax.set_ylabel(ylabel)
         ax.legend(fontsize=7, loc="upper left")
-    axes[0].set_title(f"{title or 'time-adaptive attack'} (red: attacked frames, {100 * attacked.mean():.0f} %)")
+    axes[0].set_title(f"{title or 'time-adaptive attack'} ({signal} signal; red: attacked frames, "
+                      f"{100 * attacked.mean():.0f} %)")
     if gt_path is not None:
         ax = axes[1]
         ax.plot(x, _frame_errors(frames, gt_path, run_dir), lw=1, color="tab:red", label="attacked run")
