@@ -34,6 +34,10 @@ class AttackConfig:
     #: PGD: start each attacked frame from the previous attacked frame's perturbation (the first from the random
     #: or clean start); consecutive frames are nearly the same image, so fewer steps may reach as far
     warm_start: bool = False
+    #: the attacker knows the SLAM's input defense (``SlamConfig.defense``) and differentiates through it: BPDA
+    #: where it is not differentiable, EOT over ``eot`` draws where it is randomised (advslam.defenses.adaptive)
+    adaptive: bool = False
+    eot: int | None = None  #: EOT draws per gradient for a randomised defense; None = the default (8)
     seed: int = 0  #: seeds everything random of the run: noise, random starts, input diversity, target labels
     block: int | None = None  #: noise control: constant over BxB blocks (None = 1)
     channels: str | None = None  #: noise control: "independent" (None) or "shared" across RGB
@@ -94,6 +98,13 @@ class AttackConfig:
             raise ConfigError("the rate schedule needs rate=F (F = 1, 1/2, ..., 1/7)")
         if self.schedule in ("spatial", "spatial-random") and not self.detector:
             raise ConfigError("the spatial schedule needs a detector spec (darknet:CFG:WEIGHTS, onnx:PATH, oracle)")
+        if (self.adaptive or self.eot is not None) and not (self.method != "none" and get_method(self.method).surrogate):
+            raise ConfigError(f"adaptive / eot: method {self.method!r} has no gradient to take through a defense; "
+                              "use a gradient method (fgsm, pgd, ...)")
+        if self.eot is not None and not self.adaptive:
+            raise ConfigError(f"eot={self.eot!r} is the adaptive attacker's: give adaptive=True or drop it")
+        if self.eot is not None and (isinstance(self.eot, bool) or not isinstance(self.eot, int) or self.eot < 1):
+            raise ConfigError(f"eot={self.eot!r}: give a whole number of draws >= 1")
         if self.warm_start and self.modality != "rgb":
             raise ConfigError(f"warm_start chains the RGB perturbations of consecutive frames; modality "
                               f"{self.modality!r} attacks depth too: use modality='rgb' or drop warm_start")
@@ -137,6 +148,8 @@ class AttackConfig:
             parts.append(f"{self.depth_sigma:g}sigma")
         if self.targeted:
             parts.append("targeted")
+        if self.adaptive:
+            parts.append("adaptive" + (f"-eot{self.eot}" if self.eot else ""))
         if not get_method(self.method).surrogate:
             parts.append(f"seed{self.seed}")
         return "_".join(parts)

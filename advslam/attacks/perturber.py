@@ -20,7 +20,8 @@ from advslam.data.tum import Frame
 class Perturber:
     """Turns a clean frame plus a schedule decision into the frame SLAM sees, with per-frame statistics."""
 
-    def __init__(self, attack: AttackConfig, device: str = "cpu"):
+    def __init__(self, attack: AttackConfig, device: str = "cpu", defense: str | None = None):
+        """``defense``: the SLAM's input defense, which an ``adaptive`` attack differentiates through."""
         from advslam.attacks.bank import PerturbationBank
 
         self.attack = attack
@@ -29,6 +30,17 @@ class Perturber:
             from advslam.attacks.surrogates import load_surrogate
 
             surrogate = load_surrogate(attack.surrogate, resolution=attack.resolution, device=device)
+            if attack.adaptive:
+                from advslam.defenses import parse_defense
+                from advslam.defenses.adaptive import DefendedSurrogate
+
+                pipeline = parse_defense(defense)
+                if pipeline is None:
+                    from advslam.errors import ConfigError
+
+                    raise ConfigError("an adaptive attack differentiates through the SLAM's defense, and this SLAM "
+                                      "has none: give --defense SPEC (SlamConfig.defense) or drop --adaptive")
+                surrogate = DefendedSurrogate(surrogate, pipeline, attack.eot, attack.seed).to(device).eval()
         self.bank = PerturbationBank(surrogate, device=device) if surrogate is not None else None
         self._options = attack.attack_options()
         #: (delta, bank key) of the last attacked frame: where a warm-started PGD starts the next one

@@ -79,6 +79,8 @@ class PlannedRun:
         if not (a.targeted or a.random_start or a.method in ("difgsm", "tifgsm")):
             skip.add("seed")
         key = tuple(sorted((k, repr(v)) for k, v in dataclasses.asdict(a).items() if k not in skip))
+        if a.adaptive:  # the surrogate is taken through the SLAM's defense: another bank entry per defense
+            key += (("defense", dict(self.slam).get("defense")),)
         if a.warm_start:  # each frame's entry chains from the previous attacked frame's, from the run's start on
             key += (("start", self.start), ("schedule", a.schedule, a.rate, a.count))
         images = {"rgb": ("rgb",), "depth": ("depth",), "rgbd": ("rgb", "depth")}[a.modality]

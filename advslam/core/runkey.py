@@ -25,7 +25,7 @@ import advslam
 from advslam.core.provenance import package_versions, sha256_file
 
 #: Package modules whose code decides a run's numbers (paths relative to the package).
-RESULT_SOURCES = ("slam", "attacks", "detect", "data", "eval", "study/experiment.py", "core/rundir.py",
+RESULT_SOURCES = ("slam", "attacks", "defenses", "detect", "data", "eval", "study/experiment.py", "core/rundir.py",
                   "core/runkey.py")
 #: Modules inside those that only present results.
 _PRESENTATION = ("cli.py", "draw.py", "download.py")

@@ -20,6 +20,11 @@ def add_system_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--global-shutter", action="store_true",
                    help="take frames as recorded, without rectifying a rolling shutter (the camera's readout_s; "
                         "SlamConfig.rolling_shutter=False)")
+    from advslam.defenses import defense_help
+
+    g.add_argument("--defense", default=None, metavar="SPEC",
+                   help=f"an input defense on every RGB frame before the SLAM sees it: {defense_help()}, joined with "
+                        "+ (e.g. jpeg:75+median:3; SlamConfig.defense)")
 
 
 def system_overrides(args: argparse.Namespace) -> dict:
@@ -30,6 +35,8 @@ def system_overrides(args: argparse.Namespace) -> dict:
         out["profile"] = args.profile
     if args.global_shutter:
         out["rolling_shutter"] = False
+    if getattr(args, "defense", None) not in (None, "", "none"):
+        out["defense"] = args.defense
     return out
 
 

@@ -35,6 +35,9 @@ class SlamConfig:
     #: a global shutter with the motion model's rate (:mod:`advslam.slam.shutter`). On the fr1_rpy head (60
     #: deg/s on average) it takes xfeat/full from 0.027 to 0.017 m ATE; False: every frame as recorded.
     rolling_shutter: bool = True
+    #: an input defense applied to every RGB frame before the SLAM sees it (:mod:`advslam.defenses`, e.g.
+    #: ``jpeg:75+median:3``); None: frames as they come
+    defense: str | None = None
     seed: int = 0
     # ablation switches (None: the profile's)
     use_pnp: bool = True
@@ -143,6 +146,11 @@ class SlamConfig:
         for name in SWITCHES:
             if getattr(self, name) is None:
                 setattr(self, name, PROFILES[self.profile][name])
+        if self.defense is not None:
+            from advslam.defenses import parse_defense
+
+            pipeline = parse_defense(self.defense)  # one message naming a bad spec, before any run starts
+            self.defense = None if pipeline is None else pipeline.spec
         if not (self.use_pnp or self.use_odometry):
             raise SlamError("use_pnp and use_odometry are both off: nothing would estimate a pose")
         self.odom_iterations = tuple(int(i) for i in self.odom_iterations)

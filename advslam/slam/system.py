@@ -229,6 +229,11 @@ def track(frames: Sequence[Frame] | Iterable[Frame], camera: Camera, config: Sla
     if hasattr(frames, "__len__") and len(frames) < 2:
         raise SlamError(f"the sequence has {len(frames)} frame(s); SLAM needs at least 2 "
                         "(check --start / --max-frames)")
+    if config.defense is not None:  # the SLAM's input stage: every frame, attacked or not
+        from advslam.defenses import parse_defense
+        from advslam.defenses.stage import defend_frames
+
+        frames = defend_frames(frames, parse_defense(config.defense), config.seed)
     slam = Slam(camera, config, loop=loop, share_features=share_features)
     source = lookahead(slam, frames) if prefetch else ((f, None) for f in frames)
     with contextlib.closing(source):  # on an error, the thread finishes its frame before this returns

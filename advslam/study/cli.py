@@ -42,6 +42,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--random-start", action="store_true", help="iterative methods: uniform start in the eps-ball")
     p.add_argument("--warm-start", action="store_true",
                    help="pgd: start each attacked frame from the previous attacked frame's perturbation")
+    p.add_argument("--adaptive", action="store_true",
+                   help="the attacker differentiates through the SLAM's --defense: BPDA (straight-through) where it "
+                        "is not differentiable, EOT where it is randomised")
+    p.add_argument("--eot", type=positive, default=None,
+                   help="--adaptive against a randomised defense: draws averaged per gradient (default 8)")
     p.add_argument("--seed", type=non_negative, default=0,
                    help="seeds noise, random starts, input diversity and target labels")
     p.add_argument("--block", type=positive, default=None, help="noise: constant over BxB blocks (default 1)")
@@ -90,7 +95,7 @@ def _attack(args: argparse.Namespace) -> int:
 
     attack = AttackConfig(method=args.method, surrogate=args.surrogate, eps=args.eps, targeted=args.targeted,
                           steps=args.steps, alpha=args.alpha, random_start=args.random_start,
-                          warm_start=args.warm_start, seed=args.seed,
+                          warm_start=args.warm_start, adaptive=args.adaptive, eot=args.eot, seed=args.seed,
                           block=args.block, channels=args.channels, resolution=args.resolution,
                           schedule=args.schedule, rate=args.rate, phase=args.phase, window=args.window,
                           signal=args.signal, detector=args.detector, count=args.count,

@@ -116,7 +116,7 @@ def run_experiment(seq_dir: str | Path, attack: AttackConfig, out_dir: str | Pat
     if prefetch and schedule.reacts:
         raise ConfigError(f"schedule {attack.schedule!r} reacts to each frame's record: it cannot run the front "
                           "end a frame ahead (prefetch)")
-    perturb = Perturber(attack, device) if attack.method != "none" else None
+    perturb = Perturber(attack, device, defense=cfg.defense) if attack.method != "none" else None
     attack_rows: list[dict] = []
 
     with staged(out_dir, RUN_CONTENTS) as tmp:
