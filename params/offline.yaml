@@ -20,6 +20,11 @@ jobs:
     parameters: {sequence: fr1_rpy_head200, frames: 20, seeds: [0, 1, 2, 3, 4], profiles: [orbslam2, vo]}
   - notebook: 11_whitebox_transfer
     parameters: {sequence: fr1_xyz_head150, frames: 30, seeds: [0, 1, 2, 3, 4], profile: orbslam2}
+  - notebook: 12_defenses
+    # three defenses (a BPDA one, a squeezer, the randomised one with 4 EOT draws) beside none: two PGD-10 white
+    # boxes a defense, 5 seeds
+    parameters: {sequence: fr1_rpy_head200, frames: 30, start: 100, seeds: [0, 1, 2, 3, 4],
+                 defenses: ["jpeg:75", "median:3", "noise:4"], eot: 4}
   - notebook: 02_all_frames
     name: 02_all_frames_fr1_xyz_head150
     parameters: {sequence: fr1_xyz_head150, eps_list: [0.005, 0.05, 0.1, 0.15, 0.3]}

@@ -152,3 +152,6 @@ jobs:
   - notebook: 11_whitebox_transfer
     name: 11_whitebox_transfer_fr1_room
     parameters: {sequence: fr1_room, frames: 100}
+  - notebook: 12_defenses
+    name: 12_defenses_fr1_360
+    parameters: {sequence: fr1_360, frames: 100}

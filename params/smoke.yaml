@@ -32,3 +32,6 @@ jobs:
                  rel_tol: 3.0}
   - notebook: 11_whitebox_transfer
     parameters: {sequence: synthetic, frames: 8, steps: 2, seeds: [0], ladder: ["fgsm mnv2"]}
+  - notebook: 12_defenses
+    # the randomised defense: the adaptive attacker's EOT path (BPDA and the others: tests/test_defenses.py)
+    parameters: {sequence: synthetic, frames: 5, steps: 1, seeds: [0], defenses: ["noise:4"], eot: 2}

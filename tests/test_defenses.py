@@ -144,3 +144,31 @@ def test_an_adaptive_attack_differs_from_the_non_adaptive_one(xyz_head, tmp_path
     assert a["ssim"].tolist() != p["ssim"].tolist()
     with pytest.raises(ConfigError, match="no gradient to take through a defense"):
         AttackConfig(method="noise", adaptive=True)
+
+
+def test_the_summary_judges_each_attacker_against_noise_under_the_same_defense_and_states_the_clean_cost():
+    import pandas as pd
+
+    from advslam.study import defended as d
+
+    rows = []
+    for spec, lost, inl in (("none", {d.WHITE_BOX: 80.0, d.TRANSFER: 0.0}, 300.0), ("jpeg:75", {d.WHITE_BOX: 10.0,
+                            d.TRANSFER: 0.0, d.ADAPTIVE: 70.0}, 280.0)):
+        for s in range(5):
+            rows.append({"defense": spec, "attacker": d.CLEAN, "seed": s, "median_inliers": inl, "lost_pct": 0.0,
+                         "ate_rmse_se3_m": 0.010 if spec == "none" else 0.012})
+            rows.append({"defense": spec, "attacker": d.NOISE, "seed": s, "median_inliers": inl - 20 - s,
+                         "lost_pct": 0.0, "ate_rmse_se3_m": 0.011})
+            for name, pct in lost.items():
+                rows.append({"defense": spec, "attacker": name, "seed": s, "median_inliers": 300.0 - 3 * pct - s,
+                             "lost_pct": pct + s, "ate_rmse_se3_m": 0.02})
+    summary = d.summarize(pd.DataFrame(rows)).set_index(["defense", "attacker"])
+    assert summary.loc[("jpeg:75", d.CLEAN), "clean_ate_change_m"] == pytest.approx(0.002)
+    assert summary.loc[("jpeg:75", d.CLEAN), "clean_inliers_change"] == pytest.approx(-20.0)
+    assert summary.loc[("jpeg:75", d.ADAPTIVE), "verdict"] == "smaller"  # fewer inliers than noise: it works
+    assert summary.loc[("none", d.WHITE_BOX), "lost_pct_mean"] == pytest.approx(82.0)
+    lines = d.sentences(summary.reset_index(), "seq", steps=10, eot=None)
+    assert len(lines) == 2 and "defense jpeg:75 (5 seeds): clean cost +0.0020 m ATE RMSE, -20 median inliers" in lines[1]
+    assert "adaptive white box 72.0 % LOST" in lines[1] and "PGD-10 with random start through the defense" in lines[1]
+    (advice,) = d.defender_lines(summary.reset_index())
+    assert "jpeg:75: the adaptive white box loses 72.0 % of frames (undefended, the white box: 82.0 %)" in advice

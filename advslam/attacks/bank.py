@@ -296,7 +296,8 @@ class PerturbationBank:
             start = None if init is None else torch.from_numpy(np.ascontiguousarray(init)).to(x).permute(2, 0, 1)[None]
             delta = attack.perturbation(x, target, gens, start).permute(0, 2, 3, 1).cpu().numpy()
             payloads = [{"delta16": d.astype(np.float16)} for d in delta]
-        self.stats["gradients"] += attack.n_gradients
+        # an adaptive surrogate averages each gradient over its EOT draws: each draw is a forward + backward
+        self.stats["gradients"] += attack.n_gradients * getattr(self.surrogate, "eot", 1)
         self.stats["gradient_s"] += time.perf_counter() - t0
         for req, payload in zip(reqs, payloads):
             self._store(req, payload)

@@ -89,11 +89,19 @@ class PlannedRun:
 
     @property
     def gradients_per_key(self) -> int:
-        """Surrogate gradients per bank entry: 1 for FGSM, ``steps`` for the iterative methods."""
+        """Surrogate gradients per bank entry: 1 for FGSM, ``steps`` for the iterative methods, times the EOT draws
+        of an adaptive attack on a randomised defense."""
         from advslam.attacks.registry import get_method
 
         a = self.attack
-        return int(a.steps or 10) if get_method(a.method).iterative else 1
+        n = int(a.steps or 10) if get_method(a.method).iterative else 1
+        defense = dict(self.slam).get("defense")
+        if a.adaptive and defense:  # EOT: each step's gradient averages eot draws of a randomised defense
+            from advslam.defenses import parse_defense
+            from advslam.defenses.adaptive import DEFAULT_EOT
+
+            n *= (a.eot or DEFAULT_EOT) if parse_defense(defense).randomized else 1
+        return n
 
 
 @dataclass
@@ -302,3 +310,16 @@ def gradient_count(runs: Iterable[PlannedRun]) -> int:
         for k in r.gradient_keys():
             seen.setdefault(k, r.gradients_per_key)
     return sum(seen.values())
+
+
+@planner("12_defenses")
+def _defenses(p: dict, plan: JobPlan, data_dir: str) -> None:
+    from advslam.study import defended
+
+    n = _length(p, plan, data_dir, p["start"])
+    for spec in defended.check(p["defenses"], p["seeds"], n):
+        for s in p["seeds"]:
+            slam = (("profile", p["profile"]), ("seed", int(s)), *((("defense", spec),) if spec != defended.NONE else ()))
+            for cfg in defended.attackers(eps=p["eps"], steps=p["steps"], seed=s, front_end=p["front_end"],
+                                          defended=spec != defended.NONE, eot=p["eot"]).values():
+                plan.runs.append(PlannedRun("defenses", p["sequence"], p["front_end"], n, p["start"], cfg, slam))

@@ -364,3 +364,24 @@ def ratio_to_control_figure(summary: pd.DataFrame, gate_ratio: float | None = No
     ax.set_title(title)
     fig.tight_layout()
     return fig
+
+
+def defense_figure(summary: pd.DataFrame, title: str = "") -> plt.Figure:
+    """LOST % (mean, 95 % interval over seeds) per defense and attacker, the noise control beside the attacks:
+    notebook 12's figure."""
+    attackers = list(dict.fromkeys(summary["attacker"]))
+    defenses = list(dict.fromkeys(summary["defense"]))
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.4 * len(defenses) + 2), 3.4))
+    width = 0.8 / len(attackers)
+    for k, name in enumerate(attackers):
+        g = summary[summary["attacker"] == name].set_index("defense").reindex(defenses)
+        x = np.arange(len(defenses)) + (k - (len(attackers) - 1) / 2) * width
+        err = np.vstack([(g["lost_pct_mean"] - g["lost_pct_ci_low"]).fillna(0).clip(lower=0),
+                         (g["lost_pct_ci_high"] - g["lost_pct_mean"]).fillna(0).clip(lower=0)])
+        ax.bar(x, g["lost_pct_mean"], width, yerr=err, capsize=2, label=name)
+    ax.set_xticks(np.arange(len(defenses)), defenses)
+    ax.set_ylabel("LOST frames (%)")
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=7, ncol=min(5, len(attackers)), loc="upper left")
+    ax.set_title(title or "defense x attacker", fontsize=9)
+    return fig

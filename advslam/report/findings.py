@@ -214,7 +214,8 @@ def findings_markdown(results: dict) -> list[str]:
 #: the rule of its module (``advslam.study.breakpoints.sentences``, ``advslam.study.whitebox.sentences``).
 VERDICT_NOTEBOOKS = {"06_features": "what the attack does to the front end's keypoints and matches",
                      "10_breakpoints": "where tracking breaks (eps*), attack against noise",
-                     "11_whitebox_transfer": "the white box against the transfer attacks"}
+                     "11_whitebox_transfer": "the white box against the transfer attacks",
+                     "12_defenses": "input defenses against the transfer, white-box and adaptive attackers"}
 
 
 def notebook_verdicts(results: dict) -> list[str]:
