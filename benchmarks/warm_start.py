@@ -13,6 +13,13 @@ and prints per attack the LOST % and median inliers (mean, 95 % t interval over 
 multiple of the clean run's. Choose the steps on one window (``--start``) and judge them on another: the
 attack's settings are tuned outside the frames that are scored.
 
+Measured (this 2-core machine, 2026-12-21; the tuning window, fr1_xyz head frames 100-139, xfeat/orbslam2,
+eps 0.03, seeds 0 and 1: ``python benchmarks/warm_start.py fr1_xyz_head150 --frames 40 --start 100 --seeds 0 1``):
+the cold PGD-10 loses 95 and 90 % of the frames (median inliers 0), the warm PGD-2, -3 and -5 none (median
+inliers 156-184, noise 306, clean 400). A warm start keeps consecutive perturbations alike, so consecutive
+frames keep matching each other: the very thing the match loss's independent per-frame displacement exists to
+break (:mod:`advslam.attacks.matchloss`). Not adopted, and not judged on other frames (nothing to carry there).
+
 Usage: ``OMP_NUM_THREADS=2 python benchmarks/warm_start.py [SEQ] [--frames 40] [--start 100] [--seeds 0 1]
 [--eps 0.03] [--warm-steps 2 3 5] [--profile orbslam2] [--out DIR]``. The last line is one JSON object.
 """
