@@ -389,10 +389,13 @@ def glue_runs(name: str, df: pd.DataFrame, lead: Sequence[str] = ("sequence",)) 
 
 
 def glue_numbers(**numbers: Any) -> dict:
-    """Glue scalars, each under its own name; returns them (JSON-safe) for display."""
+    """Glue scalars, each under its own name; returns them (JSON-safe) for display. A None (not measured, e.g.
+    a verdict that needs two seeds) is returned but not glued: scrapbook stores no null, and an absent scrap
+    says the same to the report."""
     import scrapbook as sb
 
     out = {k: _jsonable(v) for k, v in numbers.items()}
     for k, v in out.items():
-        sb.glue(k, v)
+        if v is not None:
+            sb.glue(k, v)
     return out
