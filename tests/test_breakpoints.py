@@ -86,7 +86,7 @@ def test_noise_broken_on_some_seeds_gives_a_lower_bound_with_its_ci_never_a_clea
     noise = [find_break_point(step_response(0.2 if s == 0 else 1.0), seed=s) for s in range(5)]
     cell = summarize_cell(attack, noise)
     assert cell["noise_seeds_broken"] == 1 and cell["advantage_lower_bound"]
-    assert "advantage_at_least" not in cell and cell["ci95"] is not None
+    assert "advantage_at_least" not in cell and cell["ci95"] is None  # censored: a bound, no CI
     table = {"orbslam2": {"xfeat": {"transfer": cell}}}
     (line,) = sentences(table_rows(table), "seq")
     assert "noise broke tracking on 1 of 5 seeds" in line and "at least" in line and "no seed" not in line

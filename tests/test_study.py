@@ -170,9 +170,12 @@ def test_fig5_moving_average_is_the_schedules_and_attacked_frames_are_shaded(tmp
     attacked = pd.read_csv(run / "attack.csv")["attacked"].to_numpy()
     decided = ma.notna().to_numpy()
     assert list(attacked[decided]) == [int(works[i - 1] > ma[i]) for i in np.flatnonzero(decided)]
-    fig = time_adaptive_figure(run, run, tmp_path / "groundtruth.txt")
+    fig = time_adaptive_figure(run, run, tmp_path / "groundtruth.txt", signal="work")
     assert len(fig.axes) == 3  # time, per-frame ATE (attacked and clean), work
-    assert len(fig.axes[0].patches) == attacked.sum() == len(fig.axes[2].patches)
+    # shaded on the panel of the signal that picked the frames, and only there
+    assert len(fig.axes[2].patches) == attacked.sum() > 0 and len(fig.axes[0].patches) == 0
+    wall = time_adaptive_figure(run, run, tmp_path / "groundtruth.txt", signal="wall")
+    assert len(wall.axes[0].patches) == attacked.sum() and len(wall.axes[2].patches) == 0
     assert [ln.get_label() for ln in fig.axes[1].get_lines()] == ["attacked run", "clean run"]
 
 

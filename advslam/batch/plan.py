@@ -76,13 +76,16 @@ class PlannedRun:
             skip.add("eps")  # one sign serves every budget
         # The seed keys an entry only where it draws something (advslam.attacks.pgd: a random start, input
         # diversity; a target label per frame).
-        if not (a.targeted or a.random_start or a.method in ("difgsm", "tifgsm")):
-            skip.add("seed")
+        defense = dict(self.slam).get("defense")
+        randomized_defense = bool(a.adaptive and defense and _randomized(defense))
+        if not (a.targeted or a.random_start or a.method in ("difgsm", "tifgsm") or randomized_defense):
+            skip.add("seed")  # (an adaptive attack's EOT draws are seeded too)
         key = tuple(sorted((k, repr(v)) for k, v in dataclasses.asdict(a).items() if k not in skip))
         if a.adaptive:  # the surrogate is taken through the SLAM's defense: another bank entry per defense
-            key += (("defense", dict(self.slam).get("defense")),)
+            key += (("defense", _canonical(defense)),)
         if a.warm_start:  # each frame's entry chains from the previous attacked frame's, from the run's start on
-            key += (("start", self.start), ("schedule", a.schedule, a.rate, a.count))
+            key += (("start", self.start), ("schedule", a.schedule, a.rate, a.phase, a.count, a.window, a.signal,
+                                            a.detector))
         images = {"rgb": ("rgb",), "depth": ("depth",), "rgbd": ("rgb", "depth")}[a.modality]
         return {(a.surrogate, a.resolution, key, img, (self.sequence, i))
                 for img in images for i in self.attacked_frames()}
@@ -96,12 +99,25 @@ class PlannedRun:
         a = self.attack
         n = int(a.steps or 10) if get_method(a.method).iterative else 1
         defense = dict(self.slam).get("defense")
-        if a.adaptive and defense:  # EOT: each step's gradient averages eot draws of a randomised defense
-            from advslam.defenses import parse_defense
+        if a.adaptive and defense and _randomized(defense):  # EOT: each gradient averages eot draws
             from advslam.defenses.adaptive import DEFAULT_EOT
 
-            n *= (a.eot or DEFAULT_EOT) if parse_defense(defense).randomized else 1
+            n *= a.eot or DEFAULT_EOT
         return n
+
+
+def _canonical(defense: str | None) -> str | None:
+    from advslam.defenses import parse_defense
+
+    pipeline = parse_defense(defense)
+    return None if pipeline is None else pipeline.spec
+
+
+def _randomized(defense: str) -> bool:
+    from advslam.defenses import parse_defense
+
+    pipeline = parse_defense(defense)
+    return pipeline is not None and pipeline.randomized
 
 
 @dataclass

@@ -231,14 +231,18 @@ def stage_timeline_figure(runs: Mapping[str, str | Path], clean_dir: str | Path,
     directory), each with the clean run's total time on top as a line, so the extra time an attack costs
     shows where it goes."""
     clean = pd.read_csv(Path(clean_dir) / "frames.csv")
+    # Totals are the stages' sum, not t_total: a frame whose features came from the feature cache reports the
+    # extraction's own seconds, so the sum compares runs whether or not their features were cached.
+    clean_total = clean[list(STAGES)].astype(float).sum(axis=1)
     fig, axes = plt.subplots(len(runs), 1, figsize=(8.5, 2.3 * len(runs) + 0.5), sharex=True, squeeze=False)
     for ax, (name, run) in zip(axes[:, 0], runs.items()):
         frames = pd.read_csv(Path(run) / "frames.csv")
+        total = frames[list(STAGES)].astype(float).sum(axis=1)
         ax.stackplot(frames["index"], *[frames[c].astype(float) for c in STAGES], labels=list(STAGES.values()),
                      alpha=0.8)
-        ax.plot(clean["index"], clean["t_total"], color="k", lw=0.8, label="clean run, total")
-        share = {v: frames[c].sum() / max(frames["t_total"].sum(), 1e-12) for c, v in STAGES.items()}
-        ax.set_title(f"{name}: total {frames['t_total'].sum():.1f} s against {clean['t_total'].sum():.1f} s clean; "
+        ax.plot(clean["index"], clean_total, color="k", lw=0.8, label="clean run, total")
+        share = {v: frames[c].sum() / max(total.sum(), 1e-12) for c, v in STAGES.items()}
+        ax.set_title(f"{name}: total {total.sum():.1f} s against {clean_total.sum():.1f} s clean; "
                      + ", ".join(f"{k} {100 * v:.0f} %" for k, v in share.items()), fontsize=8)
         ax.set_ylabel("time (s)")
     axes[0, 0].legend(fontsize=7, loc="upper left", ncol=3)

@@ -2,7 +2,8 @@
 
 Every cell of the study's Tables 1-4 is shown as *paper · here*, where *here* is this project's value for the
 same table, schedule and eps on the study sequence's **analogue**: the sequence of this project closest to it in
-motion (the reference file's ``analogues``, each with a label saying what it is), never the same sequence. Where
+motion (the reference file's ``analogues``, each with a label saying what it is), or the study's sequence itself
+where this project ran it (``params/paper.yaml``). Where
 this project ran several SLAM profiles, *here* lists them in :data:`PROFILES` order (``orbslam2`` is the study's
 system class: ORB-SLAM2 with a CNN front end). "not run" marks a cell this project has no run for.
 """
@@ -77,7 +78,7 @@ def project_values(results: dict, metric: str, schedule: str, *, scrap: str | No
     ``schedule``, and (sequence, "baseline", profile) -> the clean run's; ``features`` keeps one front end
     (else all: the notebooks that vary it say so in their own scrap)."""
     df = _runs(results, scrap or SCHEDULE_SCRAPS[schedule])
-    if df.empty or metric not in df or "sequence" not in df:
+    if df.empty or not {metric, "sequence", "method", "eps"} <= set(df.columns):
         return {}
     if features is not None and "features" in df:
         df = df[df["features"] == features]
@@ -96,6 +97,14 @@ def project_values(results: dict, metric: str, schedule: str, *, scrap: str | No
 
 def _num(v: float, unit: str) -> str:
     return f"{v:.3g}{' m' if unit == 'm' else ' %'}"
+
+
+def _beside(ref: dict, seq: str, *values: dict) -> str:
+    """The sequence of this project set beside the study's ``seq``: the same one where it was run (a full-grid
+    parameter file runs the study's own sequences), else its labelled analogue."""
+    if any(k[0] == seq for v in values for k in v):
+        return seq
+    return ref["analogues"][seq]["sequence"]
 
 
 def _here(ours: dict, seq: str, key, unit: str, names: tuple[str, ...] = PROFILES) -> str:
@@ -121,7 +130,7 @@ def comparison_tables(results: dict, ref: dict) -> dict[str, pd.DataFrame]:
             base = project_values(results, metric, "all") if metric else {}
             for seq in ref["sequences"]:
                 paper_row = table["rows"][seq]
-                here = ref["analogues"][seq]["sequence"]
+                here = _beside(ref, seq, ours, base)
                 row = {"schedule, study sequence": f"{study_name}, {seq}", "here": here,
                        "baseline": f"{_num(paper_row['baseline'], unit)} · {_here(base, here, 'baseline', unit)}"}
                 for e, v in zip(eps_list, paper_row[sched]):
@@ -142,7 +151,7 @@ def detection_comparison(results: dict, ref: dict) -> pd.DataFrame:
     t = ref["table3_yolo"]
     rows = []
     for seq in ref["sequences"]:
-        here = ref["analogues"][seq]["sequence"]
+        here = seq if seq in ours else ref["analogues"][seq]["sequence"]
         d = ours.get(here)
         rows.append({"study sequence": seq, "here": here + (f" ({d['detector']})" if d else ""),
                      "% frames with detections": f"{t['pct_frames'][seq]:.3g} % · "
@@ -161,7 +170,7 @@ def transfer_comparison(results: dict, ref: dict) -> pd.DataFrame:
     eps_list = [_eps_key(e) for e in ref["eps"]]
     rows = []
     for seq, paper_row in ref["table4_dxslam_untracked_pct"].items():
-        here = ref["analogues"][seq]["sequence"]
+        here = _beside(ref, seq, *per_front.values())
 
         def cell(key, seq=seq, here=here) -> str:
             vals = [f"{fe} {_here(per_front[fe], here, key, '%')}" for fe in fronts
@@ -238,7 +247,8 @@ def headline_lines(results: dict, ref: dict) -> list[str]:
         if (s, e, p) in ate and n_time != n_all:  # ATE grows with the length of the run: say so, do not compare
             versus = (f"All-frames {NOT_RUN} on the same {_frames_text(n_time)} (on {_frames_text(n_all)}: "
                       f"{ate[(s, e, p)]:.4g} m)")
-        parts.append(f"{s} (not {ex['sequence']}; {p}): ATE {time_ate[(s, k, p)]:.4g} m with "
+        other = "" if s == ex["sequence"] else f"not {ex['sequence']}; "
+        parts.append(f"{s} ({other}{p}): ATE {time_ate[(s, k, p)]:.4g} m with "
                      f"{frac.get((s, k, p), float('nan')):.0f} % attacked against {versus}")
     lines.append(f"- Time-Adaptive example, {ex['sequence']}, ε = {ex['eps']:g}: paper {paper}; here "
                  f"{'; '.join(parts) or NOT_RUN}.")

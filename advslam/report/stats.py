@@ -216,7 +216,7 @@ def bisect_eps(response: Callable[[float], float], threshold: float, lo: float =
     (and the margin says by how much), ``lo`` broken gives eps* = lo with ``below_lo``, ``lo`` broken while
     ``hi`` is not is reported non-monotone and not bisected. Between them it bisects, keeping every visited
     point below ``lo`` unbroken and above ``hi`` broken, so the ends are where a response that does not rise
-    with eps can show.
+    with eps can show; a hump (broken only between the ends) reads as unbroken, as no visited point shows it.
     """
     if not 0 <= lo < hi or not tol > 0:
         raise ConfigError(f"bisect_eps: need 0 <= lo < hi and tol > 0, got lo={lo}, hi={hi}, tol={tol}")

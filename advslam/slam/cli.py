@@ -65,8 +65,6 @@ def _slam(args: argparse.Namespace) -> int:
     from advslam.slam.config import SlamConfig
     from advslam.slam.run import SLAM_OUTPUTS, run_slam
 
-    from advslam.slam import feature_cache
-
     check_output_dir(args.out, SLAM_OUTPUTS)
     seq = TumSequence(args.seq_dir, start=args.start, max_frames=args.max_frames)
     kw = {}
@@ -82,8 +80,8 @@ def _slam(args: argparse.Namespace) -> int:
     # Staged: a failed rerun leaves the previous run whole, never a new frames.csv beside an old trajectory.
     with staged(args.out, SLAM_OUTPUTS) as tmp:
         # The front end runs a frame ahead: nothing here reacts to a record, and the result is the same.
-        result = run_slam(seq, seq.camera, config, out_dir=tmp, progress=not args.no_progress, prefetch=True,
-                          share_features=feature_cache.enabled())
+        # No feature cache: a run of the SLAM alone reports its own speed (fps), not a cache's.
+        result = run_slam(seq, seq.camera, config, out_dir=tmp, progress=not args.no_progress, prefetch=True)
     shown = {k: v for k, v in result.metrics.items() if k not in ("config", "provenance")}
     print(dumps(shown, indent=2, sort_keys=True, default=str))
     return 0

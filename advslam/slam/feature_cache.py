@@ -4,8 +4,9 @@ A cell of the study runs the same frames many times: the clean run, the unattack
 Spatially-Adaptive schedule, the clean runs of other notebooks on the same frames, an attack on the depth
 channel (RGB untouched). The front end is the largest per-frame cost of a clean frame, and its output depends
 on the image alone, so :class:`FeatureCache` keys it by the image's bytes and by everything else the bits
-depend on: the front end and its options, its torch thread count (a convolution's reduction order follows it)
-and the result code's version (:func:`advslam.core.runkey.code_version`). A hit returns exactly the bits a fresh
+depend on: the front end and its options, its torch thread count (a convolution's reduction order follows it),
+the CPU's numerics (:func:`advslam.core.provenance.numerics_fingerprint`) and the result code's version
+(:func:`advslam.core.runkey.code_version`). A hit returns exactly the bits a fresh
 extraction gives (``tests/test_feature_cache.py``), so a run's records and trajectory do not depend on the cache.
 
 Only *recorded* frames (``Frame.recorded``: the image as decoded from its file) are stored: a perturbed image is
@@ -18,7 +19,9 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+import time
 import uuid
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -45,8 +48,13 @@ def _extractor_key(extractor: FeatureExtractor) -> str:
         import torch
 
         threads = torch.get_num_threads()
+    from advslam.core.provenance import numerics_fingerprint
+
+    # the CPU's numerics too: another CPU's kernels round differently, so a shared $ADVSLAM_CACHE serves a machine
+    # only the bits it would compute itself
     return sha256_json({"front_end": extractor.name, "top_k": extractor.top_k, "threshold": extractor.threshold,
-                        "torch_threads": threads, "code_version": code_version()})[:16]
+                        "torch_threads": threads, "code_version": code_version(),
+                        "numerics": numerics_fingerprint()})[:16]
 
 
 class FeatureCache:
@@ -67,32 +75,41 @@ class FeatureCache:
         return self.dir / digest[:2] / f"{digest}.npz"
 
     def __call__(self, rgb: np.ndarray) -> Features:
+        return self.extract(rgb)[0]
+
+    def extract(self, rgb: np.ndarray) -> tuple[Features, float]:
+        """``(features, seconds)``: the seconds the extraction took when it was computed, so a frame's
+        ``t_features`` (and the stage timelines summed from it) do not depend on whether the cache was warm."""
         path = self.path(rgb)
-        feats = self._read(path)
-        if feats is not None:
+        hit = self._read(path)
+        if hit is not None:
             self.hits += 1
-            return feats
+            return hit
         self.misses += 1
+        t = time.perf_counter()
         feats = self.extractor(rgb)
-        self._write(path, feats)
-        return feats
+        seconds = time.perf_counter() - t
+        self._write(path, feats, seconds)
+        return feats, seconds
 
     @staticmethod
-    def _read(path: Path) -> Features | None:
+    def _read(path: Path) -> tuple[Features, float] | None:
         if not path.is_file():
             return None
         try:
             with np.load(path, allow_pickle=False) as z:
                 sigma = z["sigma"] if "sigma" in z else None
                 pyramid = (float(z["pyramid"][0]), int(z["pyramid"][1])) if "pyramid" in z else None
-                return Features(z["keypoints"], z["scores"], z["descriptors"], sigma, pyramid)
-        except (OSError, ValueError, KeyError) as exc:  # unreadable (e.g. a full disk at write time): recompute
+                return (Features(z["keypoints"], z["scores"], z["descriptors"], sigma, pyramid),
+                        float(z["seconds"]))
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:  # unreadable: recompute
             logger.warning("%s: unreadable feature cache entry (%s); extracting afresh", path, exc)
             return None
 
     @staticmethod
-    def _write(path: Path, feats: Features) -> None:
-        arrays = {"keypoints": feats.keypoints, "scores": feats.scores, "descriptors": feats.descriptors}
+    def _write(path: Path, feats: Features, seconds: float) -> None:
+        arrays = {"keypoints": feats.keypoints, "scores": feats.scores, "descriptors": feats.descriptors,
+                  "seconds": np.float64(seconds)}
         if feats.sigma is not None:
             arrays["sigma"] = feats.sigma
         if feats.pyramid is not None:

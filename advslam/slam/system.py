@@ -110,10 +110,13 @@ class Slam:
         image alone, never on the tracker's state, so :func:`track` may extract the next frame's while this
         one is tracked (``prefetch``), which also takes the pyramid's ~2.5 ms off the tracking path."""
         self._check_frame(frame)
-        t = time.perf_counter()
-        shared = self.feature_cache is not None and frame.recorded
-        feats = (self.feature_cache if shared else self.extractor)(frame.rgb)  # keeps its threads (torch, OpenCV)
-        seconds = time.perf_counter() - t
+        if self.feature_cache is not None and frame.recorded:
+            # the seconds of the extraction when it was computed: a frame's cost, whether or not it was cached
+            feats, seconds = self.feature_cache.extract(frame.rgb)
+        else:
+            t = time.perf_counter()
+            feats = self.extractor(frame.rgb)  # the front end keeps its threads (torch, OpenCV)
+            seconds = time.perf_counter() - t
         # A rolling shutter's frame is rectified with the tracker's rate, known only when its turn comes.
         odo = None if self.odometry is None or self.camera.readout_s else self.odometry.prepare(frame.rgb, frame.depth)
         return feats, seconds, odo

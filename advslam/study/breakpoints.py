@@ -180,7 +180,8 @@ def summarize_cell(attack: Sequence[SeedBreakPoint], noise: Sequence[SeedBreakPo
     - noise broke it on every seed too: ``advantage`` and ``ci95``;
     - noise broke it on none (up to eps_max): ``advantage_at_least`` = eps_max / eps*_attack, a bound, no CI;
     - noise broke it on some seeds only: the unbroken seeds' ratios are counted at eps_max / eps*_attack (each a
-      lower bound), so ``advantage`` and ``ci95`` are a lower bound, and ``noise_seeds_broken`` says how many.
+      lower bound), so ``advantage`` is a lower bound of the mean advantage, without a CI (censored values have
+      none), and ``noise_seeds_broken`` says how many broke.
     """
     noise = sorted(noise or [], key=lambda p: p.seed)
     if noise and sorted(p.seed for p in noise) != sorted(p.seed for p in attack):
@@ -205,8 +206,11 @@ def summarize_cell(attack: Sequence[SeedBreakPoint], noise: Sequence[SeedBreakPo
             ratios = [(by_seed[p.seed] or top) / p.eps_star for p in attack]
             est = mean_ci(ratios, bounds=NON_NEGATIVE)
             out["advantage"] = round(est.mean, 4)
-            out["ci95"] = None if math.isnan(est.low) else [round(est.low, 4), round(est.high, 4)]
             out["advantage_lower_bound"] = out["noise_seeds_broken"] < len(noise)
+            # A mean of per-seed lower bounds is a lower bound of the mean; a t interval of censored values is
+            # no confidence interval of anything, so none is given then.
+            if not out["advantage_lower_bound"] and not math.isnan(est.low):
+                out["ci95"] = [round(est.low, 4), round(est.high, 4)]
     out["margin"] = _margin(attack, threshold, min_inliers)
     if noise:
         out["margin_noise"] = _margin(noise, threshold, min_inliers)
@@ -326,7 +330,8 @@ def table_rows(table: dict) -> list[dict]:
                      "ci95_low": low, "ci95_high": high, "seeds": len(c["seeds"]),
                      "seeds_broken": sum(e is not None for e in c["eps_star_per_seed"]),
                      "noise_seeds_broken": c.get("noise_seeds_broken"),
-                     "nonmonotone_seeds": len(c.get("nonmonotone_seeds", [])), "frames": c.get("frames"),
+                     "nonmonotone_seeds": len(c.get("nonmonotone_seeds", [])),
+                     "below_min_seeds": len(c.get("below_min_seeds", [])), "frames": c.get("frames"),
                      "margin_median_inliers": margin.get("median_inliers"),
                      "margin_p5_above_gate": margin.get("p5_inliers_above_gate")})
     return rows
@@ -348,6 +353,9 @@ def sentences(rows: Sequence[dict], seq_name: str) -> list[str]:
         caveats = []
         if n is not None and n < MIN_FRAMES:
             caveats.append(f"over {n} frames one LOST frame is {100 / n:.2g} % LOST")
+        if r.get("below_min_seeds"):
+            caveats.append(f"{r['below_min_seeds']} seed(s) broke already at the smallest budget: there ε* is an "
+                           "upper bound")
         if r.get("nonmonotone_seeds"):
             caveats.append(f"non-monotone on {r['nonmonotone_seeds']} seed(s): a budget broke tracking where a "
                            "larger one did not, so there ε* is the smallest budget seen to break")
@@ -367,7 +375,7 @@ def sentences(rows: Sequence[dict], seq_name: str) -> list[str]:
             if r.get("advantage_lower_bound"):
                 out.append(f"{head}: ε* = {r['eps_star']:.3g}; noise broke tracking on {r['noise_seeds_broken']} of "
                            f"{r['seeds']} seeds, so the advantage, counting each unbroken seed at ε = {EPS_MAX:g}, is "
-                           f"at least {r['advantage']:.3g}×{ci}{tail}.")
+                           f"at least {r['advantage']:.3g}× on average (a bound: no CI){tail}.")
             else:
                 out.append(f"{head}: ε* = {r['eps_star']:.3g} against noise {r['eps_star_noise']:.3g}: "
                            f"{r['advantage']:.3g}× advantage{ci}, {r['seeds']} seeds{tail}.")

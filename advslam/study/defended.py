@@ -103,7 +103,10 @@ def compare(seq_dir: str | Path, *, defenses: Sequence[str], eps: float = 0.03, 
 def _ci(values, bounds) -> tuple[float, float, float]:
     from advslam.report.stats import mean_ci
 
-    e = mean_ci([float(v) for v in values], bounds=bounds)
+    vals = [float(v) for v in values if v is not None and np.isfinite(float(v))]  # a run lost from the start: no ATE
+    if not vals:
+        return np.nan, np.nan, np.nan
+    e = mean_ci(vals, bounds=bounds)
     return e.mean, e.low, e.high
 
 
