@@ -138,8 +138,9 @@ def test_report_tables_have_the_study_rows(executed) -> None:
     out = executed["out"]
     tables = write_report(out / "results.json", out)
     t1 = tables["table1_ate"]
-    assert list(t1.index) == ["synthetic"] and list(t1.columns) == ["baseline", "eps=0.1"]
-    assert list(tables["table2_untracked"].index) == ["synthetic"]
+    rows = ["synthetic · orbslam2", "synthetic · full"]  # the study's system class first, a row per profile
+    assert list(t1.index) == rows and list(t1.columns) == ["baseline", "eps=0.1"]
+    assert list(tables["table2_untracked"].index) == rows
     assert list(tables["table1_noise_control"].columns) == ["noise eps=0.1"]
     assert list(tables["table3_detections"].index) == ["synthetic"]
     tr = tables["transfer_ate_increase"]

@@ -84,7 +84,7 @@ def test_a_dry_run_prints_the_table_from_a_cached_calibration(tmp_path: Path, mo
     params.write_text(f"notebooks: {ROOT / 'notebooks'}\njobs:\n"
                       "  - notebook: 02_all_frames\n"
                       "    parameters: {sequence: synthetic, frames: 10, features: orb, eps_list: [0.1, 0.3],\n"
-                      "                 noise_seeds: [0], random_eps: [], ransac_seeds: [0]}\n"
+                      "                 noise_seeds: [0], random_eps: [], ransac_seeds: [0], profiles: [full]}\n"
                       "  - notebook: 03_rate\n"
                       "    parameters: {sequence: synthetic, frames: 10, features: orb, rates: ['1'],\n"
                       "                 noise_seeds: []}\n")

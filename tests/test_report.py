@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from advslam.cli import main
@@ -392,3 +393,19 @@ def test_findings_quote_the_verdicts_of_the_break_points_white_box_and_features_
                                "scraps": {"conclusion": ["not quoted: its runs are findings of their own"]}}}}
     text = "\n".join(findings.findings_markdown(results))
     assert f"- {said[0]} (`10_breakpoints`)" in text and "not quoted" not in text
+
+
+def test_runs_of_two_slam_profiles_are_never_pooled() -> None:
+    from advslam.report import findings
+    from advslam.report.build import eps_table
+
+    results = _grid(0.05, [0.010, 0.012, 0.011])
+    rows = results["jobs"]["02"]["scraps"]["all_frames"]
+    other = [{**r, "profile": "orbslam2", "ate_mean_origin_m": r["ate_mean_origin_m"] * 2} for r in rows]
+    results["jobs"]["02"]["scraps"]["all_frames"] = [{**r, "profile": "full"} for r in rows] + other
+    found = [f for f in findings.findings(results) if f.metric == "ate_mean_origin_m"]
+    assert sorted(f.condition for f in found) == ["FGSM ε = 0.1, All-frames, full profile",
+                                                  "FGSM ε = 0.1, All-frames, orbslam2 profile"]
+    table = eps_table(pd.DataFrame(results["jobs"]["02"]["scraps"]["all_frames"]), "ate_mean_origin_m")
+    assert list(table.index) == ["synthetic · orbslam2", "synthetic · full"]  # the study's class first
+    assert table.loc["synthetic · orbslam2", "eps=0.1"] == pytest.approx(0.1)

@@ -233,8 +233,10 @@ def _perturbations(p: dict, plan: JobPlan, data_dir: str) -> None:
 def _all_frames(p: dict, plan: JobPlan, data_dir: str) -> None:
     from advslam.slam.config import SlamConfig
 
-    _grid_runs(p, grids.all_frames(_surrogate(p), p["eps_list"], p["noise_seeds"], p["random_eps"],
-                                   p["resolution"]), plan, data_dir)
+    for profile in p["profiles"]:
+        slam = () if profile == SlamConfig().profile else (("profile", profile),)
+        _grid_runs(p, grids.all_frames(_surrogate(p), p["eps_list"], p["noise_seeds"], p["random_eps"],
+                                       p["resolution"]), plan, data_dir, slam=slam)
     for s in p["ransac_seeds"]:  # Study.clean_spread: the default seed is the grid's own baseline
         slam = () if s == SlamConfig().seed else (("seed", int(s)),)
         _grid_runs(p, {"clean": AttackConfig()}, plan, data_dir, slam=slam)

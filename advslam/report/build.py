@@ -25,8 +25,8 @@ import pandas as pd
 from advslam.errors import ConfigError, DataError
 from advslam.core.provenance import atomic_write_text, provenance, sequence_checksum
 from advslam.report.findings import findings_markdown
-from advslam.report.paper import (comparison_tables, detection_comparison, headline_lines, load_reference,
-                                  paper_intro, text_lines, transfer_comparison)
+from advslam.report.paper import (DEFAULT_PROFILE, PROFILES, comparison_tables, detection_comparison,
+                                  headline_lines, load_reference, paper_intro, text_lines, transfer_comparison)
 from advslam.report.check import check_provenance
 from advslam.study.notebook import RANDOM_SURROGATE, STUDY_SEQUENCES, resolve_sequence, surrogate_name
 
@@ -82,26 +82,43 @@ def scrap_frame(results: dict, scrap: str) -> pd.DataFrame:
 
 
 def _order(index: Iterable[str]) -> list[str]:
-    known = [s for s in STUDY_SEQUENCES if s in index]
-    return known + sorted(s for s in index if s not in STUDY_SEQUENCES)
+    """The study's sequences first, in its order, then the rest by name; within a sequence its profiles, the study's
+    system class (orbslam2) first."""
+    def key(row: str) -> tuple:
+        seq, _, profile = str(row).partition(" · ")
+        study = STUDY_SEQUENCES.index(seq) if seq in STUDY_SEQUENCES else len(STUDY_SEQUENCES)
+        rank = PROFILES.index(profile) if profile in PROFILES else len(PROFILES)
+        return study, seq, rank, profile
+    return sorted(index, key=key)
+
+
+def _rows(df: pd.DataFrame) -> pd.DataFrame:
+    """``df`` with its table row: the sequence, and the SLAM profile where the runs glue one
+    ("fr1_xyz_head150 · orbslam2"): two systems' runs never share a cell."""
+    if "profile" not in df or df["profile"].isna().all():
+        return df.assign(row=df["sequence"])
+    return df.assign(row=df["sequence"].astype(str) + " · " + df["profile"].fillna(DEFAULT_PROFILE).astype(str))
 
 
 def eps_table(all_frames: pd.DataFrame, metric: str, method: str = "fgsm",
               random_weights: bool = False) -> pd.DataFrame:
-    """Study's Tables 1-2: sequence x (baseline, eps...) of ``metric`` for All-frames ``method`` from the
-    attack's surrogate, or with ``random_weights`` from the random-weights control surrogate (never mixed)."""
+    """Study's Tables 1-2: sequence (and profile) x (baseline, eps...) of ``metric`` for All-frames ``method``
+    from the attack's surrogate, or with ``random_weights`` from the random-weights control surrogate (never
+    mixed)."""
     if all_frames.empty:
         return pd.DataFrame()
-    base = all_frames[all_frames["method"] == "none"].groupby("sequence")[metric].mean().rename("baseline")
+    all_frames = _rows(all_frames)
+    base = all_frames[all_frames["method"] == "none"].groupby("row")[metric].mean().rename("baseline")
     att = all_frames[all_frames["method"] == method]
     is_random = (att["surrogate"] if "surrogate" in att else pd.Series("", index=att.index)) \
         == surrogate_name(RANDOM_SURROGATE)
     att = att[is_random] if random_weights else att[~is_random]
     if att.empty:
         return pd.DataFrame()
-    piv = att.pivot_table(index="sequence", columns="eps", values=metric, aggfunc="mean")
+    piv = att.pivot_table(index="row", columns="eps", values=metric, aggfunc="mean")
     piv.columns = [f"eps={c:g}" for c in piv.columns]
     table = pd.concat([base, piv], axis=1)
+    table.index.name = "sequence"
     return table.loc[_order(table.index)]
 
 
@@ -110,11 +127,12 @@ def control_table(all_frames: pd.DataFrame, metric: str) -> pd.DataFrame:
     noise = all_frames[all_frames["method"] == "noise"] if not all_frames.empty else all_frames
     if noise.empty:
         return pd.DataFrame()
-    g = noise.groupby(["sequence", "eps"])[metric].agg(["mean", "std", "count"]).reset_index()
+    g = _rows(noise).groupby(["row", "eps"])[metric].agg(["mean", "std", "count"]).reset_index()
     g["cell"] = [f"{m:.4g} ± {0.0 if pd.isna(s) else s:.2g} (n={int(c)})"
                  for m, s, c in zip(g["mean"], g["std"], g["count"])]
-    piv = g.pivot(index="sequence", columns="eps", values="cell")
+    piv = g.pivot(index="row", columns="eps", values="cell")
     piv.columns = [f"noise eps={c:g}" for c in piv.columns]
+    piv.index.name = "sequence"
     return piv.loc[_order(piv.index)]
 
 

@@ -123,7 +123,8 @@ def findings(results: dict) -> Iterator[Finding]:
                 continue
             if "sequence" not in df:
                 df["sequence"] = entry["scraps"].get("sequence", entry["parameters"].get("sequence", "?"))
-            keys = ["sequence", *[c for c in cond if c in df]]
+            # the SLAM profile is a condition of every table that glues it (runs of two systems never pool)
+            keys = ["sequence", *[c for c in (*cond, "profile") if c in df]]
             for group, g in df.groupby(keys, sort=False, dropna=False):
                 at = dict(zip(keys, group if isinstance(group, tuple) else (group,)))
                 sigma = at.get("depth_sigma")
@@ -138,6 +139,8 @@ def findings(results: dict) -> Iterator[Finding]:
                     label = _label(method, sur, at.get("eps", a["eps"].iloc[0]), schedule.format(**at))
                     if at.get("modality") == "depth" and at["depth_budget"]:  # the RGB eps plays no part
                         label = label.replace(f" ε = {at['eps']:g},", "", 1)
+                    if isinstance(at.get("profile"), str):
+                        label += f", {at['profile']} profile"
                     controls = [(control, CONTROL)]
                     if sched in SCHEDULE_CONTROLS:
                         c_sched, c_name = SCHEDULE_CONTROLS[sched]

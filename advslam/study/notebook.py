@@ -155,6 +155,14 @@ def run_dir(runs_dir: str | Path, seq_dir: str | Path, attack: AttackConfig, fea
     return Path(runs_dir) / Path(seq_dir).name / f"{features}-n{frames or 'all'}" / f"{attack.label}-{tag}"
 
 
+def profile_overrides(profile: str) -> dict | None:
+    """The SLAM overrides that select ``profile``: none for the default one, so its runs keep the key (and the
+    run directory) every other notebook's default runs have."""
+    from advslam.slam.config import SlamConfig
+
+    return None if profile == SlamConfig().profile else {"profile": profile}
+
+
 def run_provenance(res) -> dict:
     """Which code made a finished run (an :class:`advslam.study.experiment.RunResult`, perhaps from the cache): its
     code version and commit, as its ``run.json`` records them; what `advslam report --check` compares."""
