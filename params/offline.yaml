@@ -1,14 +1,17 @@
 description: >
   The study's grid, offline: the shared real heads of TUM fr1_xyz (150 frames) and fr1_rpy (200 frames) and the
   synthetic sequence, the study's five eps for All-frames, every attack beside its controls over five seeds,
-  the break points and the white box vs the transfer ladder. Jobs are listed longest first, so that
+  the break points, the white box vs the transfer ladder and the input defenses (12). Jobs are listed longest
+  first, so that
   `--workers 2` keeps both cores busy to the end; `reports/README.md` (section Batch) gives the wall time and
   each job's minutes. The All-frames grid runs on the whole 150-frame head; the schedule, targeted and depth
   notebooks on its first 60 frames and the transfer matrix on 20 (ALIKED and DISK track at ~1 and ~0.5
   frames/s on one core), with fewer rates, depth budgets and targeted eps than params/paper.yaml: about 5.7 h
   of notebook time, i.e. ~3 h on 2 cores (measured at 1e1b8b5 with an empty run cache), of which the two
   PGD-heavy jobs (10, 11) are 100 and 118 min, side by side first, and the other eleven 64 min after them.
-  `advslam batch params/offline.yaml --dry-run --workers 2` gives today's estimate for this machine.
+  Since then 02 runs two SLAM profiles, the break points are searched to 10 % from both ends and 12 was added:
+  `advslam batch params/offline.yaml --dry-run --workers 2` gives today's estimate for this machine (3.3 h on
+  2026-12-21, calibrated on a busy host).
 defaults:
   frames: 150
   features: xfeat
