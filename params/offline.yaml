@@ -22,7 +22,8 @@ jobs:
     # PGD on xfeat costs ~3 s a frame per eps (10 steps): 20 frames x 5 seeds x <= 8 eps per search (both ends, eps* to 10 %)
     parameters: {sequence: fr1_rpy_head200, frames: 20, seeds: [0, 1, 2, 3, 4], profiles: [orbslam2, vo]}
   - notebook: 11_whitebox_transfer
-    parameters: {sequence: fr1_xyz_head150, frames: 30, seeds: [0, 1, 2, 3, 4], profile: orbslam2}
+    # scored outside the frames the match loss was tuned on (fr1_xyz pairs), on the window 12_defenses uses too
+    parameters: {sequence: fr1_rpy_head200, frames: 30, start: 100, seeds: [0, 1, 2, 3, 4], profile: orbslam2}
   - notebook: 12_defenses
     # three defenses (a BPDA one, a squeezer, the randomised one with 4 EOT draws) beside none: two PGD-10 white
     # boxes a defense, 5 seeds
