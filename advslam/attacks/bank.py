@@ -41,20 +41,13 @@ from advslam.attacks.registry import get_method, make_attack
 from advslam.attacks.seeds import frame_seed, target_label
 from advslam.errors import AttackError
 from advslam.core.paths import cache_dir
-from advslam.core.provenance import sha256_json, umask_mode
+from advslam.core.provenance import frame_sha256, sha256_json, umask_mode
 
 logger = logging.getLogger(__name__)
 
 #: Bump when a change to the attacks or the storage format changes what an entry holds.
 #: 2: PGD's random start drawn as uniform_(-eps, eps) (torchattacks' arithmetic).
 CODE_VERSION = 2
-
-
-def frame_sha256(rgb: np.ndarray) -> str:
-    """Content hash of a frame: its pixels, shape and dtype."""
-    h = hashlib.sha256(f"{rgb.shape}{rgb.dtype}".encode())
-    h.update(np.ascontiguousarray(rgb).data)
-    return h.hexdigest()
 
 
 def frame_generator(seed: int, frame_index: int) -> torch.Generator:

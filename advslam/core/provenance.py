@@ -99,6 +99,16 @@ def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
+def frame_sha256(rgb) -> str:
+    """Content hash of an image array: its pixels, shape and dtype (the perturbation bank's and the feature
+    cache's key for a frame)."""
+    import numpy as np
+
+    h = hashlib.sha256(f"{rgb.shape}{rgb.dtype}".encode())
+    h.update(np.ascontiguousarray(rgb).data)
+    return h.hexdigest()
+
+
 def sha256_json(obj: Any) -> str:
     """Content hash of a JSON-serializable object (keys sorted), for cache keys."""
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()

@@ -125,9 +125,9 @@ def comparison_tables(results: dict, ref: dict) -> dict[str, pd.DataFrame]:
     for name, table in ref["tables"].items():
         metric, unit = TABLE_METRICS.get(name), table.get("unit", "")
         rows = []
+        base = project_values(results, metric, "all") if metric else {}  # the clean runs, for every schedule's row
         for sched, study_name in ref["schedules"].items():
             ours = project_values(results, metric, sched) if metric else {}
-            base = project_values(results, metric, "all") if metric else {}
             for seq in ref["sequences"]:
                 paper_row = table["rows"][seq]
                 here = _beside(ref, seq, ours, base)

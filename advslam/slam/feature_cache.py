@@ -16,7 +16,6 @@ into place, so an interrupted run leaves none half-written. ``ADVSLAM_FEATURE_CA
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import os
 import time
@@ -69,9 +68,9 @@ class FeatureCache:
         self.hits = self.misses = 0
 
     def path(self, rgb: np.ndarray) -> Path:
-        h = hashlib.sha256(f"{rgb.shape}{rgb.dtype}".encode())
-        h.update(np.ascontiguousarray(rgb).data)
-        digest = h.hexdigest()
+        from advslam.core.provenance import frame_sha256
+
+        digest = frame_sha256(rgb)
         return self.dir / digest[:2] / f"{digest}.npz"
 
     def __call__(self, rgb: np.ndarray) -> Features:

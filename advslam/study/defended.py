@@ -17,7 +17,6 @@ under the same defense (:func:`advslam.report.stats.compare`), and each defense'
 
 from __future__ import annotations
 
-import re
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -62,10 +61,6 @@ def check(defenses: Sequence[str], seeds: Sequence[int], frames: int) -> list[st
     return specs
 
 
-def _dirname(name: str) -> str:
-    return re.sub(r"[^\w.-]+", "_", name)
-
-
 def compare(seq_dir: str | Path, *, defenses: Sequence[str], eps: float = 0.03, steps: int = 10, frames: int = 30,
             start: int = 0, seeds: Sequence[int] = (0, 1, 2, 3, 4), front_end: str = "xfeat",
             profile: str = "orbslam2", eot: int | None = None, runs_dir: str | Path = "reports/runs",
@@ -74,6 +69,7 @@ def compare(seq_dir: str | Path, *, defenses: Sequence[str], eps: float = 0.03, 
     from advslam.study.breakpoints import frame_stats
     from advslam.study.experiment import run_experiment
     from advslam.study.notebook import run_provenance, sequence_name, surrogate_name
+    from advslam.study.whitebox import run_dirname
 
     specs = check(defenses, seeds, frames)
     base = Path(runs_dir) / Path(seq_dir).name / f"{front_end}-{profile}-n{frames}-s{start}"
@@ -83,7 +79,7 @@ def compare(seq_dir: str | Path, *, defenses: Sequence[str], eps: float = 0.03, 
         for s in seeds:
             for name, cfg in attackers(eps=eps, steps=steps, seed=s, front_end=front_end, defended=spec != NONE,
                                        eot=eot).items():
-                res = run_experiment(seq_dir, cfg, base / _dirname(spec) / _dirname(name) / f"seed{s}",
+                res = run_experiment(seq_dir, cfg, base / run_dirname(spec) / run_dirname(name) / f"seed{s}",
                                      features=front_end, max_frames=frames, start=start,
                                      slam_overrides={**slam, "seed": s}, progress=False, device=device)
                 fs = frame_stats(res.out_dir / "frames.csv")
@@ -100,22 +96,13 @@ def compare(seq_dir: str | Path, *, defenses: Sequence[str], eps: float = 0.03, 
     return pd.DataFrame(rows)
 
 
-def _ci(values, bounds) -> tuple[float, float, float]:
-    from advslam.report.stats import mean_ci
-
-    vals = [float(v) for v in values if v is not None and np.isfinite(float(v))]  # a run lost from the start: no ATE
-    if not vals:
-        return np.nan, np.nan, np.nan
-    e = mean_ci(vals, bounds=bounds)
-    return e.mean, e.low, e.high
-
-
 def summarize(df: pd.DataFrame) -> pd.DataFrame:
     """One row per (defense, attacker): LOST %, median inliers and ATE RMSE (mean and 95 % t interval over seeds),
     the verdict of median inliers against the noise control under the same defense, and for the clean rows the
     defense's cost: its clean median inliers and ATE minus the undefended clean run's."""
     from advslam.report.stats import NON_NEGATIVE, PERCENT
     from advslam.report.stats import compare as verdict
+    from advslam.study.whitebox import seed_estimate
 
     need = {"defense", "attacker", "seed", "median_inliers", "lost_pct", "ate_rmse_se3_m"}
     if missing := need - set(df.columns):
@@ -125,8 +112,7 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
     for (spec, name), g in df.groupby(["defense", "attacker"], sort=False):
         row = {"defense": spec, "attacker": name, "seeds": len(g)}
         for col, bounds in (("lost_pct", PERCENT), ("median_inliers", NON_NEGATIVE), ("ate_rmse_se3_m", NON_NEGATIVE)):
-            m, lo, hi = _ci(g[col], bounds)
-            row.update({f"{col}_mean": m, f"{col}_ci_low": lo, f"{col}_ci_high": hi})
+            row.update(seed_estimate(g[col], f"{col}_", bounds))
         control = df[(df["defense"] == spec) & (df["attacker"] == NOISE)]["median_inliers"].astype(float).tolist()
         if name not in (CLEAN, NOISE) and control:
             c = verdict(g["median_inliers"].astype(float).tolist(), control)

@@ -113,7 +113,8 @@ def attacks(*, eps: float, steps: int, seed: int, front_end: str, ladder: Sequen
     return out
 
 
-def _dirname(name: str) -> str:
+def run_dirname(name: str) -> str:
+    """A run name as a directory name (what the filesystem takes)."""
     return re.sub(r"[^\w.-]+", "_", name)
 
 
@@ -145,7 +146,7 @@ def compare(seq_dir: str | Path, *, eps: float = 0.03, steps: int = 10, frames: 
     for s in seeds:
         for name, (kind, cfg) in attacks(eps=eps, steps=steps, seed=s, front_end=front_end, ladder=rungs,
                                          whitebox=whitebox).items():
-            res = run_experiment(seq_dir, cfg, base / _dirname(name) / f"seed{s}", features=front_end,
+            res = run_experiment(seq_dir, cfg, base / run_dirname(name) / f"seed{s}", features=front_end,
                                  max_frames=frames, start=start, slam_overrides={"profile": profile, "seed": s},
                                  progress=progress, device=device)
             fs = frame_stats(res.out_dir / "frames.csv")
@@ -167,8 +168,9 @@ def compare(seq_dir: str | Path, *, eps: float = 0.03, steps: int = 10, frames: 
     return df
 
 
-def _estimate(values: Iterable[Any], prefix: str, bounds: tuple[float, float]) -> dict:
-    """Mean with its 95 % t interval over seeds, and the per-seed median and range."""
+def seed_estimate(values: Iterable[Any], prefix: str, bounds: tuple[float, float]) -> dict:
+    """Mean with its 95 % t interval over seeds, and the per-seed median and range (missing values, e.g. the
+    ATE of a run lost from its start, left out; all missing: NaN)."""
     from advslam.report.stats import mean_ci
 
     vals = [float(v) for v in values if v is not None and pd.notna(v)]
@@ -207,8 +209,8 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
         ratio = g["median_inliers"].to_numpy(float) / control.loc[g["seed"]].to_numpy(float)
         row = {"attack": name, "kind": g["kind"].iloc[0], "method": g["method"].iloc[0],
                "surrogate": g["surrogate"].iloc[0], "seeds": len(g),
-               **_estimate(g["median_inliers"], "median_inliers_", NON_NEGATIVE),
-               **_estimate(ratio, "ratio_", NON_NEGATIVE), **_estimate(g["lost_pct"], "lost_pct_", PERCENT),
+               **seed_estimate(g["median_inliers"], "median_inliers_", NON_NEGATIVE),
+               **seed_estimate(ratio, "ratio_", NON_NEGATIVE), **seed_estimate(g["lost_pct"], "lost_pct_", PERCENT),
                "ate_rmse_mean": g["ate_rmse"].astype(float).mean()}
         cmp = compare(g["median_inliers"].astype(float).tolist(), control.astype(float).tolist())
         row.update({"verdict": cmp.verdict, "single_run": cmp.single, "verdict_reason": cmp.reason,
