@@ -129,6 +129,7 @@ def calibrate(plans: Sequence[JobPlan], cal: Calibration, sequence: Callable[[],
     from advslam.attacks.config import AttackConfig
     from advslam.attacks.surrogates import load_surrogate
     from advslam.batch.runner import _thread_env, environ
+    from advslam.slam.feature_cache import ENV as FEATURE_CACHE_ENV
     from advslam.study.experiment import run_experiment
 
     runs = [r for p in plans for r in p.runs]
@@ -143,9 +144,17 @@ def calibrate(plans: Sequence[JobPlan], cal: Calibration, sequence: Callable[[],
     if not (missing_runs or missing_sur or need_attack or cal.job_s is None):
         return cal
     seq_dir = sequence()
-    fe0, profile0 = min(wanted_runs)  # the reference run the attacked and kernel measurements stand beside
+    log(f"calibrating on {Path(seq_dir).name} ({cal.threads} thread(s), {cal.device})")
+    # The reference run the attacked and kernel measurements stand beside: the front end and profile that track
+    # the most frames (a slow one, e.g. ALIKED at ~1 s a frame, would bury a 0.1 s gradient in its own scatter).
+    tracked: dict[tuple[str, str], int] = {}
+    for r in runs:
+        tracked[(r.features, r.profile)] = tracked.get((r.features, r.profile), 0) + r.frames
+    fe0, profile0 = max(sorted(wanted_runs), key=lambda k: tracked.get(k, 0))
+    # Cold: nothing read back from earlier runs, and no front-end features shared between the calibration's
+    # runs (they track the same first frames, so the feature cache would make the later ones look free).
     with _thread_env(cal.threads), tempfile.TemporaryDirectory() as tmp, \
-            environ({"ADVSLAM_CACHE": str(Path(tmp) / "cache")}):  # cold: nothing read back from earlier runs
+            environ({"ADVSLAM_CACHE": str(Path(tmp) / "cache"), FEATURE_CACHE_ENV: "0"}):
 
         def timed(attack: AttackConfig, fe: str, profile: str, n: int, tag: str) -> float:
             t = time.perf_counter()
