@@ -29,6 +29,20 @@ jobs:
     # boxes a defense, 5 seeds
     parameters: {sequence: fr1_rpy_head200, frames: 30, start: 100, seeds: [0, 1, 2, 3, 4],
                  defenses: ["jpeg:75", "median:3", "noise:4"], eot: 4}
+  - notebook: 13_blackbox
+    name: 13_blackbox_fr1_rpy_head200
+    # ALIKED's gradient costs ~6.6 s on one core (XFeat's 0.3 s): PGD-5 on 20 frames, DISK only in paper.yaml;
+    # the universal deltas learned on 10 frames of fr1_xyz (every 14th), 20 steps of 2 frames
+    parameters: {sequence: fr1_rpy_head200, frames: 20, start: 100, steps: 5, sources: [aliked, xfeat],
+                 targets: [xfeat, aliked, orb], universal_train: fr1_xyz_head150, universal_sources: [xfeat, aliked],
+                 universal_targets: [xfeat, orb], universal_frames: 10, universal_stride: 14, universal_steps: 20,
+                 universal_batch: 2}
+  - notebook: 13_blackbox
+    name: 13_blackbox_fr1_xyz_head150
+    # the reverse: learned on fr1_rpy (every 20th frame), judged on fr1_xyz, where the match loss was tuned
+    parameters: {sequence: fr1_xyz_head150, frames: 30, start: 100, sources: [], universal_train: fr1_rpy_head200,
+                 universal_sources: [xfeat], universal_targets: [xfeat, orb], universal_frames: 10,
+                 universal_stride: 20, universal_steps: 20, universal_batch: 2}
   - notebook: 02_all_frames
     name: 02_all_frames_fr1_xyz_head150
     parameters: {sequence: fr1_xyz_head150, eps_list: [0.005, 0.05, 0.1, 0.15, 0.3]}

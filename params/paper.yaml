@@ -155,3 +155,10 @@ jobs:
   - notebook: 12_defenses
     name: 12_defenses_fr1_360
     parameters: {sequence: fr1_360, frames: 100}
+  - notebook: 13_blackbox
+    name: 13_blackbox_fr1_360
+    # the universal deltas learned on fr1_desk, judged on fr1_360; and the reverse below
+    parameters: {sequence: fr1_360, frames: 100, start: 0, universal_train: fr1_desk}
+  - notebook: 13_blackbox
+    name: 13_blackbox_fr1_desk
+    parameters: {sequence: fr1_desk, frames: 100, start: 0, sources: [], universal_train: fr1_360}

@@ -35,3 +35,9 @@ jobs:
   - notebook: 12_defenses
     # the randomised defense: the adaptive attacker's EOT path (BPDA and the others: tests/test_defenses.py)
     parameters: {sequence: synthetic, frames: 5, steps: 1, seeds: [0], defenses: ["noise:4"], eot: 2}
+  - notebook: 13_blackbox
+    # plumbing: XFeat's match loss against ORB (a black box), and a universal delta learned on 2 real frames of
+    # fr1_xyz (the synthetic frames are its size), one step, one seed
+    parameters: {sequence: synthetic, frames: 5, start: 0, steps: 1, seeds: [0], sources: [xfeat], targets: [orb],
+                 universal_sources: [xfeat], universal_targets: [orb], universal_frames: 2, universal_steps: 1,
+                 universal_batch: 2}

@@ -142,7 +142,9 @@ class PerturbationBank:
         if unknown:
             raise AttackError(f"{method} takes the options {', '.join(allowed)}, not {sorted(unknown)}")
         given = {k: v for k, v in options.items() if v is not None}
-        return frame_noise(rgb.shape, eps, seed=seed, frame_index=frame_index, **given)
+        if method == "noise":
+            return frame_noise(rgb.shape, eps, seed=seed, frame_index=frame_index, **given)
+        return get_method(method).load()(eps, **given)(rgb, frame_seed(seed, frame_index))
 
     def build(self, frames: Iterable, method: str, eps_list: Iterable[float], *, targeted: bool = False,
               seed: int = 0, progress: bool = True, **options) -> dict:

@@ -41,6 +41,7 @@ class AttackConfig:
     seed: int = 0  #: seeds everything random of the run: noise, random starts, input diversity, target labels
     block: int | None = None  #: noise control: constant over BxB blocks (None = 1)
     channels: str | None = None  #: noise control: "independent" (None) or "shared" across RGB
+    perturbation: str | None = None  #: universal: the file of the stored delta (advslam.attacks.universal.save)
     resolution: str = "native"
     schedule: str = "all"
     rate: str | None = None
@@ -75,6 +76,9 @@ class AttackConfig:
             if unused:
                 raise ConfigError(f"method {self.method!r} takes {', '.join(method.options) or 'no options'}; "
                                   f"{', '.join(unused)} would be ignored")
+            if self.method == "universal" and not self.perturbation:
+                raise ConfigError("method 'universal' adds a stored delta: give perturbation=PATH (a file saved by "
+                                  "advslam.attacks.universal.save)")
             if self.targeted and not method.surrogate:
                 raise ConfigError(f"method {self.method!r} cannot be targeted (it has no classifier)")
         if self.modality not in MODALITIES:
@@ -112,7 +116,8 @@ class AttackConfig:
             raise ConfigError(f"seed={self.seed!r} must be a whole number >= 0")
 
     def _option_values(self) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in ("steps", "alpha", "random_start", "warm_start", "block", "channels")}
+        return {k: getattr(self, k) for k in ("steps", "alpha", "random_start", "warm_start", "block", "channels",
+                                              "perturbation")}
 
     def attack_options(self) -> dict[str, Any]:
         """The options this config gives its method (unset ones left out: the method's defaults apply)."""

@@ -64,6 +64,9 @@ METHODS: dict[str, Method] = {m.name: m for m in (
                                     "nsig")),
     Method("noise", "advslam.attacks.noise:SignNoise", "random +-eps signs: the budget-matched control",
            surrogate=False, options=("block", "channels")),
+    Method("universal", "advslam.attacks.universal:FixedPerturbation", "one stored delta added to every frame (a "
+           "universal perturbation learned beforehand: advslam.attacks.universal)", surrogate=False,
+           options=("perturbation",)),
 )}
 #: Methods that need surrogate gradients (what the bank stores).
 GRADIENT_METHODS = tuple(n for n, m in METHODS.items() if m.surrogate)

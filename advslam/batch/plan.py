@@ -341,3 +341,26 @@ def _defenses(p: dict, plan: JobPlan, data_dir: str) -> None:
             for cfg in defended.attackers(eps=p["eps"], steps=p["steps"], seed=s, front_end=p["front_end"],
                                           defended=spec != defended.NONE, eot=p["eot"]).values():
                 plan.runs.append(PlannedRun("defenses", p["sequence"], p["front_end"], n, p["start"], cfg, slam))
+
+
+@planner("13_blackbox")
+def _blackbox(p: dict, plan: JobPlan, data_dir: str) -> None:
+    from advslam.study import blackbox
+
+    n = _length(p, plan, data_dir, p["start"])
+    for s in p["seeds"]:
+        slam = (("profile", p["profile"]), ("seed", int(s)))
+        for target in p["targets"] if p["sources"] else ():
+            for _, _, cfg in blackbox.transfer_attacks(sources=p["sources"], target=target, eps=p["eps"],
+                                                       steps=p["steps"], seed=s).values():
+                plan.runs.append(PlannedRun("blackbox", p["sequence"], target, n, p["start"], cfg, slam))
+        # A delta's file is named by what it is learned from, known once learned: a name per source and seed here.
+        files = {src: f"<universal {src} seed {s}>" for src in p["universal_sources"]}
+        for target in p["universal_targets"] if files else ():
+            for _, _, cfg in blackbox.universal_attacks(files, f"<fixed noise seed {s}>", target=target, eps=p["eps"],
+                                                        seed=s).values():
+                plan.runs.append(PlannedRun("universal", p["sequence"], target, n, p["start"], cfg, slam))
+    for src in p["universal_sources"]:
+        key = (blackbox.source_spec(src), "native")
+        plan.extra_gradients[key] = plan.extra_gradients.get(key, 0) + \
+            len(p["seeds"]) * p["universal_steps"] * min(p["universal_batch"], p["universal_frames"])

@@ -389,3 +389,53 @@ def defense_figure(summary: pd.DataFrame, title: str = "") -> plt.Figure:
     ax.legend(fontsize=7, ncol=min(5, len(attackers)), loc="upper left")
     ax.set_title(title or "defense x attacker", fontsize=9)
     return fig
+
+
+def transfer_matrix_figure(summary: pd.DataFrame, title: str = "") -> plt.Figure:
+    """Notebook 13's source x target matrix: LOST % (mean over seeds) and median inliers as a fraction of the
+    luma-matched control's, each cell annotated; the white box (source = target) outlined."""
+    from advslam.study.blackbox import matrix
+
+    panels = (("lost_pct_mean", "LOST frames (%)", (0, 100)), ("ratio_mean", "median inliers / noise's", (0, 1.2)))
+    fig, axes = plt.subplots(1, 2, figsize=(10.0, 3.6))
+    for ax, (col, label, (lo, hi)) in zip(axes, panels):
+        m = matrix(summary, col)
+        im = ax.imshow(m.to_numpy(float), vmin=lo, vmax=hi, cmap="magma_r" if col == "lost_pct_mean" else "magma")
+        ax.set_xticks(range(m.shape[1]), m.columns)
+        ax.set_yticks(range(m.shape[0]), m.index)
+        ax.set_xlabel("target front end (attacked)")
+        ax.set_ylabel("source network (gradients)")
+        for i, src in enumerate(m.index):
+            for j, tgt in enumerate(m.columns):
+                v = m.iloc[i, j]
+                if pd.notna(v):
+                    ax.text(j, i, f"{v:.0f}" if col == "lost_pct_mean" else f"{v:.2f}", ha="center", va="center",
+                            fontsize=8, color="tab:cyan")
+                if src == tgt:
+                    ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, lw=2, ec="tab:green"))
+        fig.colorbar(im, ax=ax, shrink=0.8, label=label)
+    fig.suptitle(title or "feature-network transfer (green: white box)", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def universal_figure(summary: pd.DataFrame, title: str = "") -> plt.Figure:
+    """Notebook 13's universal perturbations: per target, LOST % (mean, 95 % interval over seeds) of each universal
+    delta beside the controls."""
+    attacks = [a for a in dict.fromkeys(summary["attack"]) if a != "clean"]
+    targets = list(dict.fromkeys(summary["target"]))
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.6 * len(targets) + 2), 3.4))
+    width = 0.8 / max(len(attacks), 1)
+    for k, name in enumerate(attacks):
+        g = summary[summary["attack"] == name].set_index("target").reindex(targets)
+        x = np.arange(len(targets)) + (k - (len(attacks) - 1) / 2) * width
+        err = np.vstack([(g["lost_pct_mean"] - g["lost_pct_ci_low"]).fillna(0).clip(lower=0),
+                         (g["lost_pct_ci_high"] - g["lost_pct_mean"]).fillna(0).clip(lower=0)])
+        ax.bar(x, g["lost_pct_mean"], width, yerr=err, capsize=2, label=name)
+    ax.set_xticks(np.arange(len(targets)), targets)
+    ax.set_xlabel("target front end")
+    ax.set_ylabel("LOST frames (%)")
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=7, ncol=min(4, len(attacks)), loc="upper left")
+    ax.set_title(title or "universal perturbations", fontsize=9)
+    return fig

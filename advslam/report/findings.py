@@ -218,7 +218,9 @@ def findings_markdown(results: dict) -> list[str]:
 VERDICT_NOTEBOOKS = {"06_features": "what the attack does to the front end's keypoints and matches",
                      "10_breakpoints": "where tracking breaks (eps*), attack against noise",
                      "11_whitebox_transfer": "the white box against the transfer attacks",
-                     "12_defenses": "input defenses against the transfer, white-box and adaptive attackers"}
+                     "12_defenses": "input defenses against the transfer, white-box and adaptive attackers",
+                     "13_blackbox": "black boxes that never touch the target's weights: feature-network transfer "
+                                    "and universal perturbations"}
 
 
 def notebook_verdicts(results: dict) -> list[str]:

@@ -52,6 +52,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--block", type=positive, default=None, help="noise: constant over BxB blocks (default 1)")
     p.add_argument("--channels", default=None, choices=["independent", "shared"],
                    help="noise: signs per channel (default) or shared by R, G, B (luma-matched)")
+    p.add_argument("--perturbation", default=None,
+                   help="universal: the stored delta (.npz) added to every frame")
     p.add_argument("--resolution", default="native", choices=RESOLUTIONS)
     p.add_argument("--schedule", default="all", choices=list(SCHEDULES))
     p.add_argument("--rate", default=None, help="rate schedule: F = 1, 1/2, ..., 1/7")
@@ -96,7 +98,8 @@ def _attack(args: argparse.Namespace) -> int:
     attack = AttackConfig(method=args.method, surrogate=args.surrogate, eps=args.eps, targeted=args.targeted,
                           steps=args.steps, alpha=args.alpha, random_start=args.random_start,
                           warm_start=args.warm_start, adaptive=args.adaptive, eot=args.eot, seed=args.seed,
-                          block=args.block, channels=args.channels, resolution=args.resolution,
+                          block=args.block, channels=args.channels,
+                          perturbation=args.perturbation, resolution=args.resolution,
                           schedule=args.schedule, rate=args.rate, phase=args.phase, window=args.window,
                           signal=args.signal, detector=args.detector, count=args.count,
                           modality=args.modality)

@@ -30,7 +30,7 @@ from advslam.attacks.config import AttackConfig
 from advslam.data.tum import Frame, TumSequence
 from advslam.core.provenance import atomic_write_json, provenance, sha256_json
 from advslam.core.rundir import check_output_dir, staged
-from advslam.core.runkey import code_version, frames_sha256, spec_sha256
+from advslam.core.runkey import code_version, file_sha256, frames_sha256, spec_sha256
 from advslam.errors import ConfigError
 from advslam.slam import feature_cache
 
@@ -57,7 +57,9 @@ def run_params(seq: TumSequence, attack: AttackConfig, features: str, slam_overr
     return {"code_version": code_version(), "sequence": seq.name, "frames_sha256": frames_sha256(seq),
             "n_frames": len(seq), "first_timestamp": float(seq.timestamps[0]) if len(seq) else None,
             "attack": dataclasses.asdict(attack), "surrogate_sha256": spec_sha256(attack.surrogate),
-            "detector_sha256": spec_sha256(attack.detector), "features": features, "slam": slam_overrides or {}}
+            "detector_sha256": spec_sha256(attack.detector), "features": features, "slam": slam_overrides or {},
+            # a universal delta is named by its file: its content keys the run
+            **({"perturbation_sha256": file_sha256(attack.perturbation)} if attack.perturbation else {})}
 
 
 def _load_run(out_dir: Path, key: str) -> RunResult | None:
