@@ -6,6 +6,8 @@ source and refuses to judge a delta on the frames it was learned on."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -120,8 +122,19 @@ def test_universal_config_and_run_key(tmp_path, frames, learned, xyz_head):
     assert "perturbation_sha256" not in run_params(seq, AttackConfig(), "orb", None)
 
 
-def test_blackbox_names_bad_sources_and_refuses_its_training_frames(xyz_head):
+def test_blackbox_names_bad_sources_and_refuses_its_training_frames(xyz_head, tmp_path):
+    import os
+    import shutil
+
     from advslam.study import blackbox
+
+    twin = tmp_path / "rgbd_dataset_freiburg1_twin"  # the same images under another directory (a head and its full sequence)
+    twin.mkdir()
+    for entry in Path(xyz_head).iterdir():
+        (os.symlink(entry, twin / entry.name) if entry.is_dir() else shutil.copy(entry, twin / entry.name))
+    with pytest.raises(ConfigError, match="learned on"):
+        blackbox.compare_universal(twin, xyz_head, seeds=[0], frames=3, start=14, train_frames=2, train_stride=14)
+    assert blackbox.is_white_box("aliked+disk", "aliked") and not blackbox.is_white_box("aliked+disk", "xfeat")
 
     assert blackbox.source_spec("aliked") == "feature:aliked:match"
     assert blackbox.source_spec("aliked+disk") == "ensemble:feature:aliked:match+feature:disk:match"

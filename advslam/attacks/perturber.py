@@ -42,6 +42,12 @@ class Perturber:
                                       "has none: give --defense SPEC (SlamConfig.defense) or drop --adaptive")
                 surrogate = DefendedSurrogate(surrogate, pipeline, attack.eot, attack.seed).to(device).eval()
         self.bank = PerturbationBank(surrogate, device=device) if surrogate is not None else None
+        #: a universal run's delta, read and verified once: every frame of the run gets this one
+        self._fixed = None
+        if attack.method == "universal":
+            from advslam.attacks.universal import FixedPerturbation
+
+            self._fixed = FixedPerturbation(attack.eps, attack.perturbation)
         self._options = attack.attack_options()
         #: (delta, bank key) of the last attacked frame: where a warm-started PGD starts the next one
         self._warm: tuple[np.ndarray, str] | None = None
@@ -56,6 +62,8 @@ class Perturber:
         from advslam.attacks.bank import PerturbationBank
 
         a = self.attack
+        if self._fixed is not None:
+            return self._fixed(image)
         if a.warm_start:
             self._warm = self.bank.entry(image, a.method, a.eps, targeted=a.targeted, frame_index=index, seed=a.seed,
                                          init=self._warm, **self._options)

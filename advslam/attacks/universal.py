@@ -90,8 +90,9 @@ def learn(frames: Sequence[np.ndarray], surrogate, eps: float, *, steps: int = 4
     delta = (torch.rand(xs[0].shape[1:], generator=g) * 2 - 1).mul_(eps).to(device)
     order: list[int] = []
     for step in range(steps):
-        if len(order) < batch:
-            order += torch.randperm(len(xs), generator=g).tolist()
+        if len(order) < batch:  # a new epoch: its frames first that the batch does not hold yet (no repeats)
+            perm = torch.randperm(len(xs), generator=g).tolist()
+            order += [i for i in perm if i not in order] + [i for i in perm if i in order]
         picks, order = order[:batch], order[batch:]
         d = delta.clone().requires_grad_(True)
         grad = torch.zeros_like(delta)
@@ -132,7 +133,7 @@ def save(u: Universal, path: str | Path, **provenance) -> Path:
 
 
 @lru_cache(maxsize=8)
-def _load(path: str, size: int, mtime_ns: int) -> Universal:
+def _load(path: str, size: int, mtime_ns: int, inode: int, ctime_ns: int) -> Universal:
     try:
         with np.load(path, allow_pickle=False) as z:
             delta16, meta, sha = z["delta"], json.loads(str(z["meta"])), str(z["sha256"])
@@ -146,7 +147,7 @@ def _load(path: str, size: int, mtime_ns: int) -> Universal:
                           f"{UNIVERSAL_VERSION}; learn it again")
     if delta16.ndim != 3 or delta16.shape[2] != 3:
         raise AttackError(f"{path}: delta of shape {delta16.shape}, expected (H, W, 3)")
-    return Universal(delta16.astype(np.float32), float(meta["eps"]), meta)
+    return Universal(delta16.astype(np.float32), float(meta["eps"]), {**meta, "sha256": sha})
 
 
 def load(path: str | Path) -> Universal:
@@ -155,8 +156,8 @@ def load(path: str | Path) -> Universal:
     if not p.is_file():
         raise AttackError(f"universal perturbation file {str(path)!r} not found; learn one first "
                           "(advslam.study.blackbox.universal_file)")
-    st = p.stat()
-    return _load(str(p.resolve()), st.st_size, st.st_mtime_ns)
+    st = p.stat()  # os.replace gives a rewritten file a new inode: a same-size rewrite within a tick is seen
+    return _load(str(p.resolve()), st.st_size, st.st_mtime_ns, st.st_ino, st.st_ctime_ns)
 
 
 class FixedPerturbation:
@@ -175,7 +176,7 @@ class FixedPerturbation:
                               "give the run its eps")
 
     def params(self) -> dict:
-        return {"eps": self.eps, "perturbation": self.u.meta.get("sha256") or self.path}
+        return {"eps": self.eps, "perturbation": self.u.meta["sha256"]}
 
     def __call__(self, rgb: np.ndarray, seed: int = 0) -> np.ndarray:
         if rgb.shape != self.u.delta.shape:

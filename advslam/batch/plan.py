@@ -356,10 +356,14 @@ def _blackbox(p: dict, plan: JobPlan, data_dir: str) -> None:
                 plan.runs.append(PlannedRun("blackbox", p["sequence"], target, n, p["start"], cfg, slam))
         # A delta's file is named by what it is learned from, known once learned: a name per source and seed here.
         files = {src: f"<universal {src} seed {s}>" for src in p["universal_sources"]}
+        family = blackbox.universal_dirname(p["universal_train"], train_frames=p["universal_frames"],
+                                            stride=p["universal_stride"], steps=p["universal_steps"],
+                                            batch=p["universal_batch"], profile=p["profile"], frames=n,
+                                            start=p["start"])
         for target in p["universal_targets"] if files else ():
             for _, _, cfg in blackbox.universal_attacks(files, f"<fixed noise seed {s}>", target=target, eps=p["eps"],
                                                         seed=s).values():
-                plan.runs.append(PlannedRun("universal", p["sequence"], target, n, p["start"], cfg, slam))
+                plan.runs.append(PlannedRun(family, p["sequence"], target, n, p["start"], cfg, slam))
     for src in p["universal_sources"]:
         key = (blackbox.source_spec(src), "native")
         plan.extra_gradients[key] = plan.extra_gradients.get(key, 0) + \

@@ -32,14 +32,15 @@ _PRESENTATION = ("cli.py", "draw.py", "download.py")
 
 
 @lru_cache(maxsize=None)
-def _file_sha(path: str, size: int, mtime_ns: int) -> str:
+def _file_sha(path: str, size: int, mtime_ns: int, inode: int, ctime_ns: int) -> str:
     return sha256_file(path)
 
 
 def file_sha256(path: str | Path) -> str:
-    """sha256 of a file, memoised by (path, size, mtime)."""
+    """sha256 of a file, memoised by (path, size, mtime, inode, ctime): a file replaced atomically (a new inode)
+    within the clock's tick is hashed again."""
     st = Path(path).stat()
-    return _file_sha(str(Path(path).resolve()), st.st_size, st.st_mtime_ns)
+    return _file_sha(str(Path(path).resolve()), st.st_size, st.st_mtime_ns, st.st_ino, st.st_ctime_ns)
 
 
 def frames_sha256(seq) -> str:

@@ -394,7 +394,7 @@ def defense_figure(summary: pd.DataFrame, title: str = "") -> plt.Figure:
 def transfer_matrix_figure(summary: pd.DataFrame, title: str = "") -> plt.Figure:
     """Notebook 13's source x target matrix: LOST % (mean over seeds) and median inliers as a fraction of the
     luma-matched control's, each cell annotated; the white box (source = target) outlined."""
-    from advslam.study.blackbox import matrix
+    from advslam.study.blackbox import is_white_box, matrix
 
     panels = (("lost_pct_mean", "LOST frames (%)", (0, 100)), ("ratio_mean", "median inliers / noise's", (0, 1.2)))
     fig, axes = plt.subplots(1, 2, figsize=(10.0, 3.6))
@@ -411,7 +411,7 @@ def transfer_matrix_figure(summary: pd.DataFrame, title: str = "") -> plt.Figure
                 if pd.notna(v):
                     ax.text(j, i, f"{v:.0f}" if col == "lost_pct_mean" else f"{v:.2f}", ha="center", va="center",
                             fontsize=8, color="tab:cyan")
-                if src == tgt:
+                if is_white_box(src, tgt):
                     ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, lw=2, ec="tab:green"))
         fig.colorbar(im, ax=ax, shrink=0.8, label=label)
     fig.suptitle(title or "feature-network transfer (green: white box)", fontsize=9)

@@ -22,6 +22,7 @@ rule (:func:`advslam.report.stats.compare`) with its minimum detectable effect.
 from __future__ import annotations
 
 import hashlib
+import logging
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -29,7 +30,9 @@ import numpy as np
 import pandas as pd
 
 from advslam.attacks.config import AttackConfig
-from advslam.errors import ConfigError
+from advslam.errors import AttackError, ConfigError
+
+logger = logging.getLogger(__name__)
 
 CLEAN, CONTROL = "clean", "noise (luma-matched)"
 FIXED_NOISE = "fixed noise pattern"
@@ -47,8 +50,13 @@ def source_spec(source: str) -> str:
     return specs[0] if len(specs) == 1 else "ensemble:" + "+".join(specs)
 
 
+def is_white_box(source: str, target: str) -> bool:
+    """Whether an attack from ``source`` uses the target's own network (alone or as an ensemble member)."""
+    return target in source.split("+")
+
+
 def _kind(source: str, target: str) -> str:
-    return "white box" if source == target else "transfer"
+    return "white box" if is_white_box(source, target) else "transfer"
 
 
 def check(seeds: Sequence[int], frames: int, targets: Sequence[str]) -> None:
@@ -143,11 +151,21 @@ def universal_file(train_dir: str | Path, source: str, *, eps: float, steps: int
     from advslam.core.provenance import frame_sha256, sha256_json
     from advslam.core.runkey import code_version
 
+    from advslam.attacks.feature_surrogate import _weights_path
+    from advslam.core.runkey import file_sha256
+
     imgs = training_frames(train_dir, frames, stride)
     spec = source_spec(source)
     key = sha256_json({"frames": [frame_sha256(im) for im in imgs], "spec": spec, "eps": eps, "steps": steps,
-                       "batch": batch, "seed": seed, "code": code_version(), "version": universal.UNIVERSAL_VERSION})
+                       "batch": batch, "seed": seed, "code": code_version(), "version": universal.UNIVERSAL_VERSION,
+                       "weights": [file_sha256(_weights_path(p)) for p in source.split("+")]})
     path = Path(cache) / f"universal-{source.replace('+', '_')}-{key[:16]}.npz"
+    if path.is_file():
+        try:
+            universal.load(path)
+        except AttackError as exc:  # a damaged file: learned again, never used
+            logger.warning("%s; learning it again", exc)
+            path.unlink()
     if not path.is_file():
         dev = check_device(device)
         sur = load_surrogate(spec, device=dev)
@@ -171,6 +189,27 @@ def fixed_noise_file(shape: tuple[int, int, int], eps: float, seed: int, cache: 
     return path
 
 
+def universal_dirname(train: str, *, train_frames: int, stride: int, steps: int, batch: int, profile: str,
+                      frames: int, start: int) -> str:
+    """The directory of one universal study's runs: what its deltas are learned from and how, and the judged
+    window (two jobs that learn differently never share, or overwrite, each other's runs)."""
+    return f"universal-from-{train}-f{train_frames}x{stride}-k{steps}b{batch}-{profile}-n{frames}-s{start}"
+
+
+def _check_disjoint(train_dir, train_frames: int, stride: int, seq_dir, frames: int, start: int) -> None:
+    """A ConfigError when a training frame is one of the judged frames (by content: a head of a sequence and the
+    sequence itself are different directories holding the same images)."""
+    from advslam.core.provenance import frame_sha256
+    from advslam.data.tum import TumSequence
+
+    train = {frame_sha256(im) for im in training_frames(train_dir, train_frames, stride)}
+    judged = TumSequence(seq_dir, start=start, max_frames=frames)
+    shared = [f.index for f in judged if frame_sha256(f.rgb) in train]
+    if shared:
+        raise ConfigError(f"the universal delta would be judged on frames it was learned on ({seq_dir}, frames "
+                          f"{shared[:5]}{' ...' if len(shared) > 5 else ''}): learn it on another sequence")
+
+
 def compare_universal(seq_dir: str | Path, train_dir: str | Path, *, sources: Sequence[str] = ("xfeat", "aliked"),
                       targets: Sequence[str] = ("xfeat", "orb"), eps: float = 0.03, steps: int = 40, batch: int = 4,
                       train_frames: int = 20, train_stride: int = 7, frames: int = 30, start: int = 0,
@@ -186,7 +225,10 @@ def compare_universal(seq_dir: str | Path, train_dir: str | Path, *, sources: Se
     if Path(train_dir).resolve() == Path(seq_dir).resolve():
         raise ConfigError(f"the universal delta is learned on {train_dir} and judged on the same sequence: judge it "
                           "on another sequence (the attacker has not seen the attacked frames)")
-    base = Path(runs_dir) / Path(seq_dir).name / f"universal-from-{Path(train_dir).name}-{profile}-n{frames}-s{start}"
+    _check_disjoint(train_dir, train_frames, train_stride, seq_dir, frames, start)
+    base = Path(runs_dir) / Path(seq_dir).name / universal_dirname(Path(train_dir).name, train_frames=train_frames,
+                                                                   stride=train_stride, steps=steps, batch=batch,
+                                                                   profile=profile, frames=frames, start=start)
     cache = base / "deltas"
     shape = TumSequence(seq_dir)[start].rgb.shape
     rows = []

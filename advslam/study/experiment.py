@@ -54,6 +54,9 @@ class RunResult:
 
 def run_params(seq: TumSequence, attack: AttackConfig, features: str, slam_overrides: dict | None) -> dict:
     """Everything that determines a run's outputs (hashed into the run key that decides reuse)."""
+    if attack.perturbation and not Path(attack.perturbation).expanduser().is_file():
+        raise ConfigError(f"perturbation file {attack.perturbation!r} not found; learn and save one first "
+                          "(advslam.attacks.universal)")
     return {"code_version": code_version(), "sequence": seq.name, "frames_sha256": frames_sha256(seq),
             "n_frames": len(seq), "first_timestamp": float(seq.timestamps[0]) if len(seq) else None,
             "attack": dataclasses.asdict(attack), "surrogate_sha256": spec_sha256(attack.surrogate),
