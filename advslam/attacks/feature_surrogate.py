@@ -67,6 +67,9 @@ class _XFeat(nn.Module):
 
         self.net = XFeatModel()
         self.net.load_state_dict(torch.load(weights, map_location="cpu", weights_only=True))
+        # channels-last: oneDNN's convolutions (forward and backward) run ~25 % faster on the CPU here
+        # (benchmarks/attack_cost.py; the gradient's signs agree with the contiguous layout's on 99.999 % of pixels)
+        self.net.to(memory_format=torch.channels_last)
 
     def dense(self, x: torch.Tensor):
         """Full-resolution keypoint heat (N,1,H,W), reliability (N,1,H/8,W/8), descriptors (N,64,H/8,W/8)."""
@@ -74,7 +77,7 @@ class _XFeat(nn.Module):
         x = _pad_to(x, 32)
         # XFeatModel.forward wraps its grayscale + instance-norm input step in torch.no_grad(), which would cut
         # the gradient to the image; so the same sub-modules are called here in the same order.
-        g = net.norm(x.mean(dim=1, keepdim=True))
+        g = net.norm(x.mean(dim=1, keepdim=True)).contiguous(memory_format=torch.channels_last)
         x1 = net.block1(g)
         x2 = net.block2(x1 + net.skip1(g))
         x3 = net.block3(x2)
