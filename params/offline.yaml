@@ -9,9 +9,11 @@ description: >
   frames/s on one core), with fewer rates, depth budgets and targeted eps than params/paper.yaml: about 5.7 h
   of notebook time, i.e. ~3 h on 2 cores (measured at 1e1b8b5 with an empty run cache), of which the two
   PGD-heavy jobs (10, 11) are 100 and 118 min, side by side first, and the other eleven 64 min after them.
-  Since then 02 runs two SLAM profiles, the break points are searched to 10 % from both ends and 12 was added:
-  `advslam batch params/offline.yaml --dry-run --workers 2` gives today's estimate for this machine (3.3 h on
-  2026-12-21, calibrated on a busy host).
+  Since then 02 runs two SLAM profiles, the break points are searched to 10 % from both ends, and 12 (defenses)
+  and 13 (black boxes: ALIKED's gradient is ~6.6 s on one core, so its PGD runs 5 steps on 20 frames) were added:
+  `advslam batch params/offline.yaml --dry-run --workers 2` gives today's estimate for this machine; calibrate it
+  on a quiet host (`--calibrate`: a loaded one prices every unit 2-3x high). Measured on a quiet host on
+  2026-12-21 (before 13 and channels-last XFeat): 1.5 h on 2 workers; 13 adds ~1.5 h of notebook time.
 defaults:
   frames: 150
   features: xfeat
@@ -36,13 +38,13 @@ jobs:
     parameters: {sequence: fr1_rpy_head200, frames: 20, start: 100, steps: 5, sources: [aliked, xfeat],
                  targets: [xfeat, aliked, orb], universal_train: fr1_xyz_head150, universal_sources: [xfeat, aliked],
                  universal_targets: [xfeat, orb], universal_frames: 10, universal_stride: 14, universal_steps: 20,
-                 universal_batch: 2}
+                 universal_batch: 2, query_targets: [xfeat], queries: 20}
   - notebook: 13_blackbox
     name: 13_blackbox_fr1_xyz_head150
     # the reverse: learned on fr1_rpy (every 20th frame), judged on fr1_xyz, where the match loss was tuned
     parameters: {sequence: fr1_xyz_head150, frames: 30, start: 100, sources: [], universal_train: fr1_rpy_head200,
                  universal_sources: [xfeat], universal_targets: [xfeat, orb], universal_frames: 10,
-                 universal_stride: 20, universal_steps: 20, universal_batch: 2}
+                 universal_stride: 20, universal_steps: 20, universal_batch: 2, query_targets: []}
   - notebook: 02_all_frames
     name: 02_all_frames_fr1_xyz_head150
     parameters: {sequence: fr1_xyz_head150, eps_list: [0.005, 0.05, 0.1, 0.15, 0.3]}

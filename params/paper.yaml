@@ -161,4 +161,4 @@ jobs:
     parameters: {sequence: fr1_360, frames: 100, start: 0, universal_train: fr1_desk}
   - notebook: 13_blackbox
     name: 13_blackbox_fr1_desk
-    parameters: {sequence: fr1_desk, frames: 100, start: 0, sources: [], universal_train: fr1_360}
+    parameters: {sequence: fr1_desk, frames: 100, start: 0, sources: [], universal_train: fr1_360, query_targets: []}

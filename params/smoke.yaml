@@ -40,4 +40,4 @@ jobs:
     # fr1_xyz (the synthetic frames are its size), one step, one seed
     parameters: {sequence: synthetic, frames: 5, start: 0, steps: 1, seeds: [0], sources: [xfeat], targets: [orb],
                  universal_sources: [xfeat], universal_targets: [orb], universal_frames: 2, universal_steps: 1,
-                 universal_batch: 2}
+                 universal_batch: 2, query_targets: [orb], queries: 2}

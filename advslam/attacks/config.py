@@ -42,6 +42,7 @@ class AttackConfig:
     block: int | None = None  #: noise control: constant over BxB blocks (None = 1)
     channels: str | None = None  #: noise control: "independent" (None) or "shared" across RGB
     perturbation: str | None = None  #: universal: the file of the stored delta (advslam.attacks.universal.save)
+    queries: int | None = None  #: square: probes of the SLAM per attacked frame; None = the default (20)
     resolution: str = "native"
     schedule: str = "all"
     rate: str | None = None
@@ -76,6 +77,9 @@ class AttackConfig:
             if unused:
                 raise ConfigError(f"method {self.method!r} takes {', '.join(method.options) or 'no options'}; "
                                   f"{', '.join(unused)} would be ignored")
+            if self.method == "square" and self.modality != "rgb":
+                raise ConfigError(f"the square query attack perturbs the RGB frame; modality {self.modality!r} "
+                                  "is not supported: use modality='rgb'")
             if self.method == "universal" and not self.perturbation:
                 raise ConfigError("method 'universal' adds a stored delta: give perturbation=PATH (a file saved by "
                                   "advslam.attacks.universal.save)")
@@ -117,7 +121,7 @@ class AttackConfig:
 
     def _option_values(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in ("steps", "alpha", "random_start", "warm_start", "block", "channels",
-                                              "perturbation")}
+                                              "perturbation", "queries")}
 
     def attack_options(self) -> dict[str, Any]:
         """The options this config gives its method (unset ones left out: the method's defaults apply)."""

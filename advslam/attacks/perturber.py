@@ -42,6 +42,17 @@ class Perturber:
                                       "has none: give --defense SPEC (SlamConfig.defense) or drop --adaptive")
                 surrogate = DefendedSurrogate(surrogate, pipeline, attack.eot, attack.seed).to(device).eval()
         self.bank = PerturbationBank(surrogate, device=device) if surrogate is not None else None
+        #: the query attacker and what it queries (Slam.probe, bound by the run once the SLAM exists)
+        self._query, self.probe, self.queries_used = None, None, 0
+        if attack.method == "square":
+            from advslam.attacks.query import SquareAttack
+
+            if defense is not None:
+                from advslam.errors import ConfigError
+
+                raise ConfigError("the square query attack does not yet probe through an input defense; drop "
+                                  f"--defense {defense!r} or use another attack")
+            self._query = SquareAttack(attack.eps, attack.queries)
         #: a universal run's delta, read and verified once: every frame of the run gets this one
         self._fixed = None
         if attack.method == "universal":
@@ -83,7 +94,21 @@ class Perturber:
         a = self.attack
         rgb, depth = frame.rgb, frame.depth
         stats: dict[str, Any] = {}
-        if a.modality in ("rgb", "rgbd"):
+        if a.modality in ("rgb", "rgbd") and self._query is not None:
+            if self.probe is None:
+                from advslam.errors import AttackError
+
+                raise AttackError("the square query attack needs the SLAM to query: bind Perturber.probe "
+                                  "(run_experiment does)")
+            from advslam.attacks.seeds import frame_seed
+
+            delta = self._query(frame.rgb, frame_seed(a.seed, frame.index),
+                                lambda img: self.probe(frame.replace(rgb=img, recorded=False)))
+            self.queries_used += self._query.last["queries_used"]
+            stats["queries"] = self._query.last["queries_used"]
+            rgb = apply_perturbation(frame.rgb, delta, mask)
+            stats.update(image_distance(frame.rgb, rgb))
+        elif a.modality in ("rgb", "rgbd"):
             delta = self.delta(frame.rgb, frame.index)
             rgb = apply_perturbation(frame.rgb, delta, mask)
             stats.update(image_distance(frame.rgb, rgb))

@@ -67,6 +67,9 @@ METHODS: dict[str, Method] = {m.name: m for m in (
     Method("universal", "advslam.attacks.universal:FixedPerturbation", "one stored delta added to every frame (a "
            "universal perturbation learned beforehand: advslam.attacks.universal)", surrogate=False,
            options=("perturbation",)),
+    Method("square", "advslam.attacks.query:SquareAttack", "Square Attack on what the SLAM publishes (its tracking "
+           "state and tracked map points), `queries` probes a frame: no gradient, no weights", surrogate=False,
+           options=("queries",)),
 )}
 #: Methods that need surrogate gradients (what the bank stores).
 GRADIENT_METHODS = tuple(n for n, m in METHODS.items() if m.surrogate)

@@ -364,6 +364,12 @@ def _blackbox(p: dict, plan: JobPlan, data_dir: str) -> None:
             for _, _, cfg in blackbox.universal_attacks(files, f"<fixed noise seed {s}>", target=target, eps=p["eps"],
                                                         seed=s).values():
                 plan.runs.append(PlannedRun(family, p["sequence"], target, n, p["start"], cfg, slam))
+        for target in p["query_targets"]:
+            for _, _, cfg in blackbox.query_attacks(target=target, eps=p["eps"], queries=p["queries"], seed=s).values():
+                plan.runs.append(PlannedRun("query", p["sequence"], target, n, p["start"], cfg, slam))
+    if p["query_targets"]:
+        plan.notes.append(f"query attack: each attacked frame's {p['queries']} probes of the SLAM are not priced "
+                          "(each about one clean frame's front end and tracking)")
     for src in p["universal_sources"]:
         key = (blackbox.source_spec(src), "native")
         plan.extra_gradients[key] = plan.extra_gradients.get(key, 0) + \

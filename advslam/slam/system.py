@@ -157,6 +157,28 @@ class Slam:
         self.tracking.append(rec)
         return rec
 
+    def probe(self, frame: Frame) -> tuple[str, int]:
+        """What this SLAM would publish for ``frame`` (its tracking state and the map points it tracked) without
+        keeping it: a copy of the tracker and its map processes the frame and is dropped. The copy shares the
+        front end (read-only) and runs no loop closing, BA or feature cache: what it publishes is decided before
+        them. For the query attacker (:mod:`advslam.attacks.query`); dense odometry keeps a frame pyramid of its
+        own, so a profile with it has no probe."""
+        import copy
+
+        if self.odometry is not None:
+            raise SlamError(f"probe: profile {self.config.profile!r} runs dense odometry, whose state the copy would "
+                            "share; query a profile without it (orbslam2)")
+        memo: dict = {id(self.extractor): self.extractor, id(self.camera): self.camera,
+                      id(self.config): dataclasses.replace(self.config, use_ba=False, use_loop_closure=False)}
+        for unused in (self.loop, self.feature_cache, self.mapping.ba):
+            if unused is not None:
+                memo[id(unused)] = None
+        twin = copy.deepcopy(self, memo)
+        feats, _, twin.odo_image = twin.extract(frame)
+        with _one_blas_thread():
+            rec = twin._process(frame, feats, time.perf_counter(), 0.0)
+        return rec.state, int(rec.n_inliers)
+
     def apply_loop(self, corr, rec: FrameRecord | None) -> None:
         if corr is None:
             return
@@ -220,7 +242,8 @@ def lookahead(slam: Slam, frames: Iterable[Frame]) -> Iterator[tuple[Frame, Futu
 
 def track(frames: Sequence[Frame] | Iterable[Frame], camera: Camera, config: SlamConfig | None = None, *,
           on_record: Callable[[int, FrameRecord], None] | None = None, loop: LoopCloser | None = None,
-          prefetch: bool = False, share_features: bool = False) -> SlamResult:
+          prefetch: bool = False, share_features: bool = False,
+          on_start: Callable[[Slam], None] | None = None) -> SlamResult:
     """Run the tracker over ``frames`` and return its records and trajectory; no file is read or written here
     (:mod:`advslam.slam.run` records and evaluates). ``on_record(index, record)`` is called after each frame,
     before the next one is read: the run log streams rows this way, and the online attack schedules observe
@@ -238,6 +261,8 @@ def track(frames: Sequence[Frame] | Iterable[Frame], camera: Camera, config: Sla
 
         frames = defend_frames(frames, parse_defense(config.defense), config.seed)
     slam = Slam(camera, config, loop=loop, share_features=share_features)
+    if on_start is not None:  # e.g. the query attacker, which probes the live SLAM (Slam.probe)
+        on_start(slam)
     source = lookahead(slam, frames) if prefetch else ((f, None) for f in frames)
     with contextlib.closing(source):  # on an error, the thread finishes its frame before this returns
         for frame, extracted in source:

@@ -13,6 +13,10 @@ The black-box rule: no gradient and no weights of the *target* front end. Threat
   network, a black box. Its control besides luma-matched noise: a *fixed* random sign pattern of the same budget,
   shared by R, G, B (the same pattern every frame, as the universal delta is).
 
+- **query attack** (:func:`compare_query`): Square Attack on what the SLAM publishes per frame (its tracking state
+  and the number of map points it tracked), ``queries`` probes a frame (:mod:`advslam.attacks.query`): no network
+  of the attacker's at all.
+
 Every attack is paired per seed with the luma-matched noise control of the same budget and the clean run, on the
 same target, profile and frames; :func:`summarize` (one row per target and attack) is
 :func:`advslam.study.whitebox.summarize` per target: the verdict of median inliers against the control by the one
@@ -254,6 +258,31 @@ def universal_attacks(files: dict, fixed: str | Path, *, target: str, eps: float
     return out
 
 
+def query_attacks(*, target: str, eps: float, queries: int, seed: int) -> dict:
+    """Attack name -> (kind, source, AttackConfig) of the query study on one target for one seed: clean, the
+    luma-matched control and the Square Attack on what the SLAM publishes (its source: the SLAM itself)."""
+    return {CLEAN: ("clean", "", AttackConfig()),
+            CONTROL: ("control", "", AttackConfig(method="noise", channels="shared", eps=eps, seed=seed)),
+            f"square q{queries}": ("query", "", AttackConfig(method="square", eps=eps, queries=queries, seed=seed))}
+
+
+def compare_query(seq_dir: str | Path, *, targets: Sequence[str] = ("xfeat",), eps: float = 0.03, queries: int = 20,
+                  frames: int = 30, start: int = 0, seeds: Sequence[int] = (0, 1, 2, 3, 4), profile: str = "orbslam2",
+                  runs_dir: str | Path = "reports/runs", device: str = "cpu") -> pd.DataFrame:
+    """The Square Attack on each target's published tracking state and tracked map points (``queries`` probes a
+    frame, :mod:`advslam.attacks.query`), beside the clean run and the luma-matched control; one row per (target,
+    attack, seed)."""
+    seeds = list(seeds)
+    check(seeds, frames, targets)
+    base = Path(runs_dir) / Path(seq_dir).name / f"query-{profile}-n{frames}-s{start}"
+    rows = []
+    for target in targets:
+        for s in seeds:
+            rows += _rows(seq_dir, query_attacks(target=target, eps=eps, queries=queries, seed=s), target=target,
+                          profile=profile, frames=frames, start=start, seed=s, base=base, device=device)
+    return pd.DataFrame(rows)
+
+
 def summarize(df: pd.DataFrame) -> pd.DataFrame:
     """One row per (target, attack): :func:`advslam.study.whitebox.summarize` of each target's rows (ratio of median
     inliers to the luma-matched control's, LOST %, verdict with its MDE), with the target and source."""
@@ -273,7 +302,7 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
         fixed = g[g["attack"] == FIXED_NOISE]["median_inliers"].astype(float).tolist()
         if fixed:  # a universal delta is also read against the pattern that, like it, never changes
             verdicts = {name: compare(h["median_inliers"].astype(float).tolist(), fixed)
-                        for name, h in g[g["kind"].isin(["white box", "transfer"])].groupby("attack")}
+                        for name, h in g[g["kind"].isin(["white box", "transfer", "query"])].groupby("attack")}
             s["verdict_fixed"] = s["attack"].map(lambda a: verdicts[a].verdict if a in verdicts else None)
             s["mde_fixed_inliers"] = s["attack"].map(lambda a: verdicts[a].mde if a in verdicts else None)
         out.append(s)
@@ -296,7 +325,7 @@ def sentences(summary: pd.DataFrame, where: str) -> list[str]:
     have seen."""
     out = []
     for r in summary.itertuples():
-        if r.kind not in ("white box", "transfer"):
+        if r.kind not in ("white box", "transfer", "query"):
             continue
         many = r.seeds >= 2
         lost = f"{r.lost_pct_mean:.1f} % LOST" + (f" [{r.lost_pct_ci_low:.1f}, {r.lost_pct_ci_high:.1f}]" if many else "")
@@ -310,7 +339,8 @@ def sentences(summary: pd.DataFrame, where: str) -> list[str]:
         fixed = getattr(r, "verdict_fixed", None)
         if isinstance(fixed, str):
             said += f"; against the fixed random pattern: {_WORDS.get(fixed, fixed)}"
-        out.append(f"{r.attack} → {r.target} ({'white box' if r.kind == 'white box' else 'black box'}), {where}: "
+        model = {"white box": "white box", "query": "query black box"}.get(r.kind, "black box")
+        out.append(f"{r.attack} → {r.target} ({model}), {where}: "
                    f"{lost}, {ratio} of the luma-matched control's, {r.seeds} seed{'s' if r.seeds != 1 else ''}: "
                    f"{said}")
     return out

@@ -54,6 +54,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="noise: signs per channel (default) or shared by R, G, B (luma-matched)")
     p.add_argument("--perturbation", default=None,
                    help="universal: the stored delta (.npz) added to every frame")
+    p.add_argument("--queries", type=positive, default=None,
+                   help="square: probes of the SLAM per attacked frame (default 20)")
     p.add_argument("--resolution", default="native", choices=RESOLUTIONS)
     p.add_argument("--schedule", default="all", choices=list(SCHEDULES))
     p.add_argument("--rate", default=None, help="rate schedule: F = 1, 1/2, ..., 1/7")
@@ -99,7 +101,7 @@ def _attack(args: argparse.Namespace) -> int:
                           steps=args.steps, alpha=args.alpha, random_start=args.random_start,
                           warm_start=args.warm_start, adaptive=args.adaptive, eot=args.eot, seed=args.seed,
                           block=args.block, channels=args.channels,
-                          perturbation=args.perturbation, resolution=args.resolution,
+                          perturbation=args.perturbation, queries=args.queries, resolution=args.resolution,
                           schedule=args.schedule, rate=args.rate, phase=args.phase, window=args.window,
                           signal=args.signal, detector=args.detector, count=args.count,
                           modality=args.modality)

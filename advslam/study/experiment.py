@@ -156,9 +156,16 @@ def run_experiment(seq_dir: str | Path, attack: AttackConfig, out_dir: str | Pat
             # the same records either way (the features are the same bits), sooner.
             # Recorded frames' features come from the feature cache, except where the schedule reacts to the
             # SLAM's per-frame time, which a cached frame would shorten.
+            # The query attacker probes the SLAM as it stands after the previous frame: the source may not be
+            # read a frame early.
+            queries = perturb is not None and perturb._query is not None
+            if queries and prefetch:
+                raise ConfigError("the square query attack probes the SLAM after each frame: it cannot run the "
+                                  "front end a frame ahead (prefetch)")
             result = track(source, seq.camera, cfg, on_record=on_record,
-                           prefetch=not schedule.reacts if prefetch is None else prefetch,
-                           share_features=feature_cache.enabled() and not schedule.reacts)
+                           prefetch=not (schedule.reacts or queries) if prefetch is None else prefetch,
+                           share_features=feature_cache.enabled() and not schedule.reacts,
+                           on_start=(lambda slam: setattr(perturb, "probe", slam.probe)) if queries else None)
         metrics = slam_metrics(result, cfg, _gt(seq), seq.root)
         metrics.update(attack=dataclasses.asdict(attack), label=attack.label)
         result.metrics = metrics
@@ -167,6 +174,8 @@ def run_experiment(seq_dir: str | Path, attack: AttackConfig, out_dir: str | Pat
         summary = summarize(attack_rows, result)
         summary["gradients"] = perturb.gradients if perturb else 0
         summary["gradient_s"] = perturb.gradient_s if perturb else 0.0
+        if perturb is not None and perturb._query is not None:
+            summary["queries"] = perturb.queries_used
         run = {"params": params, "params_sha256": key, "label": attack.label, "summary": summary,
                "attacked_frames": list(getattr(schedule, "attacked", [])),
                "provenance": {**provenance(params, {"frames_sha256": params["frames_sha256"]}),
