@@ -45,6 +45,13 @@ jobs:
     parameters: {sequence: fr1_xyz_head150, frames: 30, start: 100, sources: [], universal_train: fr1_rpy_head200,
                  universal_sources: [xfeat], universal_targets: [xfeat, orb], universal_frames: 10,
                  universal_stride: 20, universal_steps: 20, universal_batch: 2, query_targets: []}
+  - notebook: 14_margin
+    name: 14_margin_fr1_rpy_head200
+    # 8 settings x 2 starts x 5 seeds x (clean, FGSM, noise): SLAM runs only, the FGSM's signs shared by all
+    parameters: {sequence: fr1_rpy_head200, frames: 30, starts: [0, 100]}
+  - notebook: 14_margin
+    name: 14_margin_fr1_xyz_head150
+    parameters: {sequence: fr1_xyz_head150, frames: 30, starts: [0, 100]}
   - notebook: 02_all_frames
     name: 02_all_frames_fr1_xyz_head150
     parameters: {sequence: fr1_xyz_head150, eps_list: [0.005, 0.05, 0.1, 0.15, 0.3]}

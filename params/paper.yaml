@@ -162,3 +162,9 @@ jobs:
   - notebook: 13_blackbox
     name: 13_blackbox_fr1_desk
     parameters: {sequence: fr1_desk, frames: 100, start: 0, sources: [], universal_train: fr1_360, query_targets: []}
+  - notebook: 14_margin
+    name: 14_margin_fr1_360
+    parameters: {sequence: fr1_360, frames: 100, starts: [0, 300]}
+  - notebook: 14_margin
+    name: 14_margin_fr1_floor
+    parameters: {sequence: fr1_floor, frames: 100, starts: [0, 300]}

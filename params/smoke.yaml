@@ -41,3 +41,7 @@ jobs:
     parameters: {sequence: synthetic, frames: 5, start: 0, steps: 1, seeds: [0], sources: [xfeat], targets: [orb],
                  universal_sources: [xfeat], universal_targets: [orb], universal_frames: 2, universal_steps: 1,
                  universal_batch: 2, query_targets: [orb], queries: 2}
+  - notebook: 14_margin
+    # plumbing: the base and one other budget, from two starts, one seed
+    parameters: {frames: 5, starts: [0, 8], seeds: [0], features: orb, profiles: [orbslam2], top_ks: [1000, 250],
+                 relocalization_off: false}

@@ -374,3 +374,17 @@ def _blackbox(p: dict, plan: JobPlan, data_dir: str) -> None:
         key = (blackbox.source_spec(src), "native")
         plan.extra_gradients[key] = plan.extra_gradients.get(key, 0) + \
             len(p["seeds"]) * p["universal_steps"] * min(p["universal_batch"], p["universal_frames"])
+
+
+@planner("14_margin")
+def _margin(p: dict, plan: JobPlan, data_dir: str) -> None:
+    from advslam.study import margin
+
+    grid = margin.settings(p["profiles"], p["top_ks"], p["relocalization_off"])
+    for name, slam in grid.items():
+        for start in p["starts"]:
+            n = _length(p, plan, data_dir, start)
+            for s in p["seeds"]:
+                pairs = tuple(sorted({**slam, "seed": int(s)}.items()))
+                for cfg in margin.attacks(eps=p["eps"], seed=s).values():
+                    plan.runs.append(PlannedRun(f"margin {name}", p["sequence"], p["features"], n, start, cfg, pairs))

@@ -439,3 +439,27 @@ def universal_figure(summary: pd.DataFrame, title: str = "") -> plt.Figure:
     ax.legend(fontsize=7, ncol=min(4, len(attacks)), loc="upper left")
     ax.set_title(title or "universal perturbations", fontsize=9)
     return fig
+
+
+def margin_figure(summary: pd.DataFrame, title: str = "") -> plt.Figure:
+    """Notebook 14's figure: attack − noise in LOST % against the clean run's inlier margin above the LOST gate
+    (5th percentile), one point per setting and start, with the 95 % interval of the difference where the attack's
+    seeds differ."""
+    fig, ax = plt.subplots(figsize=(7.0, 4.0))
+    for start, g in summary.groupby("start", sort=True):
+        several = ~(g["lost_single"].fillna(True).astype(bool) if "lost_single" in g else pd.Series(True, g.index))
+        low = pd.to_numeric(g.get("lost_interval_low", pd.Series(np.nan, g.index)), errors="coerce")
+        high = pd.to_numeric(g.get("lost_interval_high", pd.Series(np.nan, g.index)), errors="coerce")
+        lo = (g["effect_lost_pct"] - low).where(several)
+        hi = (high - g["effect_lost_pct"]).where(several)
+        err = np.vstack([lo.fillna(0).clip(lower=0), hi.fillna(0).clip(lower=0)])
+        ax.errorbar(g["margin_p5"], g["effect_lost_pct"], yerr=err, fmt="o", capsize=3, label=f"from frame {start}")
+        for _, r in g.iterrows():
+            ax.annotate(r["setting"], (r["margin_p5"], r["effect_lost_pct"]), fontsize=6, xytext=(3, 3),
+                        textcoords="offset points")
+    ax.axhline(0, color="grey", lw=0.8)
+    ax.set_xlabel("clean margin: 5th-percentile PnP inliers above the LOST gate")
+    ax.set_ylabel("attack − noise, LOST frames (points of %)")
+    ax.legend(fontsize=7)
+    ax.set_title(title or "effect against margin", fontsize=9)
+    return fig

@@ -220,7 +220,8 @@ VERDICT_NOTEBOOKS = {"06_features": "what the attack does to the front end's key
                      "11_whitebox_transfer": "the white box against the transfer attacks",
                      "12_defenses": "input defenses against the transfer, white-box and adaptive attackers",
                      "13_blackbox": "black boxes that never touch the target's weights: feature-network transfer "
-                                    "and universal perturbations"}
+                                    "and universal perturbations",
+                     "14_margin": "the margin hypothesis: the transfer attack against noise as the SLAM's margin varies"}
 
 
 def notebook_verdicts(results: dict) -> list[str]:
