@@ -73,8 +73,10 @@ def test_a_probe_leaves_the_live_slam_as_it_was(xyz_head):
     for f in frames:
         noisy = apply_perturbation(f.rgb, rng.choice([-0.1, 0.1], size=f.rgb.shape).astype(np.float32))
         seen.append(probed.probe(f.replace(rgb=noisy)))
+        predicted = probed.probe(f)  # the frame itself: what the SLAM will publish for it (a due BA landed first)
         a, b = plain.process(f), probed.process(f)
         assert (a.state, a.n_inliers, a.reason) == (b.state, b.n_inliers, b.reason)
+        assert predicted == (b.state, b.n_inliers)
         if a.pose is not None:
             assert np.array_equal(a.pose, b.pose)
     assert all(isinstance(n, int) for _, n in seen) and any(n > 0 for _, n in seen[1:])

@@ -47,7 +47,8 @@ logger = logging.getLogger(__name__)
 
 #: Bump when a change to the attacks or the storage format changes what an entry holds.
 #: 2: PGD's random start drawn as uniform_(-eps, eps) (torchattacks' arithmetic).
-CODE_VERSION = 2
+#: 3: XFeat's surrogate in channels-last (the same gradients to float rounding, not to the bit).
+CODE_VERSION = 3
 
 
 def frame_generator(seed: int, frame_index: int) -> torch.Generator:

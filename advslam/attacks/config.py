@@ -77,6 +77,9 @@ class AttackConfig:
             if unused:
                 raise ConfigError(f"method {self.method!r} takes {', '.join(method.options) or 'no options'}; "
                                   f"{', '.join(unused)} would be ignored")
+            if self.method == "square" and self.schedule in ("spatial", "spatial-random"):
+                raise ConfigError("the square query attack searches the whole frame; a spatial schedule would mask "
+                                  "what it searched: use another schedule")
             if self.method == "square" and self.modality != "rgb":
                 raise ConfigError(f"the square query attack perturbs the RGB frame; modality {self.modality!r} "
                                   "is not supported: use modality='rgb'")

@@ -11,6 +11,10 @@ channel, the paper's initialisation); then repeatedly redraw one random square w
 number of tracked map points, and a LOST frame scores below every tracked one: the search stops at the first
 candidate the SLAM loses. The window's share of the frame follows the paper's schedule (``p_init`` halved at fixed
 fractions of the budget), rescaled to this budget as the paper rescales it to 10 000 queries.
+
+Where the answer carries nothing to search on, the search says nothing more than the SLAM would: a SLAM already
+LOST answers LOST to the first candidate (the frame counts as lost, one probe spent), and a frame that initialises
+the map tracks no points whatever the candidate (ties are accepted, so the budget is a random walk there).
 """
 
 from __future__ import annotations

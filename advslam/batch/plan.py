@@ -87,7 +87,7 @@ class PlannedRun:
             key += (("start", self.start), ("schedule", a.schedule, a.rate, a.phase, a.count, a.window, a.signal,
                                             a.detector))
         images = {"rgb": ("rgb",), "depth": ("depth",), "rgbd": ("rgb", "depth")}[a.modality]
-        return {(a.surrogate, a.resolution, key, img, (self.sequence, i))
+        return {(_surrogate_id(a.surrogate), a.resolution, key, img, (self.sequence, i))
                 for img in images for i in self.attacked_frames()}
 
     @property
@@ -104,6 +104,16 @@ class PlannedRun:
 
             n *= a.eot or DEFAULT_EOT
         return n
+
+
+def _surrogate_id(spec: str) -> str:
+    """A surrogate as the bank names it: a known TFLite model the same whether named or given by its file path
+    (``tflite:mobilenet_v2_1.0_224_quant`` and ``tflite:DIR/mobilenet_v2_1.0_224_quant.tflite`` share entries)."""
+    from advslam.attacks.imagenet_models import known_model_name
+
+    kind, _, arg = spec.partition(":")
+    name = known_model_name(Path(arg).name) if kind == "tflite" else None
+    return f"tflite:{name}" if name else spec
 
 
 def _canonical(defense: str | None) -> str | None:

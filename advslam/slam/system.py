@@ -93,6 +93,7 @@ class Slam:
         self.loop = loop if c.use_loop_closure else None
         self.n_loop_corrections = 0
         self._loop_finished = False
+        self._ba_landed = (0.0, 0)  #: (seconds, iterations) of a background BA a probe landed for the next frame
         self._no_depth = 0
         self.mapping = self.tracking.mapping = LocalMapping(self, self.tracking)
 
@@ -133,6 +134,8 @@ class Slam:
         c = self.config
         rec = FrameRecord(index=frame.index, timestamp=float(frame.timestamp))
         self.mapping.land_due_ba(rec)
+        rec.t_ba, rec.work = rec.t_ba + self._ba_landed[0], rec.work + self._ba_landed[1]  # landed by a probe
+        self._ba_landed = (0.0, 0)
         rec.t_features = t_features
         rec.n_keypoints = len(feats)
         depth_ok = np.isfinite(frame.depth) & (frame.depth > 0)
@@ -173,6 +176,14 @@ class Slam:
         for unused in (self.loop, self.feature_cache, self.mapping.ba):
             if unused is not None:
                 memo[id(unused)] = None
+        # A background BA due now would land before this frame is tracked: land it on the live SLAM first (the
+        # same result at the same frame), so the copy tracks against the map the live SLAM will; its cost goes to
+        # the frame's record.
+        ba = self.mapping.ba
+        if ba is not None and ba.pending and len(self.records) - self.mapping.ba_frame >= self.config.ba_lag_frames:
+            landed = FrameRecord(index=frame.index, timestamp=float(frame.timestamp))
+            self.mapping.collect_ba(landed)
+            self._ba_landed = (self._ba_landed[0] + landed.t_ba, self._ba_landed[1] + landed.work)
         twin = copy.deepcopy(self, memo)
         feats, _, twin.odo_image = twin.extract(frame)
         with _one_blas_thread():

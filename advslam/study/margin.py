@@ -168,5 +168,7 @@ def sentences(summary: pd.DataFrame, where: str) -> list[str]:
         out.append(f"{r.setting}, from frame {r.start}, {where}: clean margin {r.margin_p5:+.0f} inliers above the "
                    f"LOST gate at the 5th percentile ({r.margin_median:+.0f} at the median); the transfer FGSM loses "
                    f"{r.attack_lost_pct:.1f} % of frames, noise {r.control_lost_pct:.1f} %, clean "
-                   f"{r.clean_lost_pct:.1f} % ({r.seeds} seed{'s' if r.seeds != 1 else ''}): **{said}**")
+                   f"{r.clean_lost_pct:.1f} % ({r.seeds} seed{'s' if r.seeds != 1 else ''}): **{said}**; ATE RMSE "
+                   f"{r.attack_ate:.4g} m against noise's {r.control_ate:.4g} m: "
+                   f"{_WORDS.get(r.ate_verdict, 'no verdict')}")
     return out
