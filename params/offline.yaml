@@ -33,10 +33,11 @@ jobs:
                  defenses: ["jpeg:75", "median:3", "noise:4"], eot: 4}
   - notebook: 13_blackbox
     name: 13_blackbox_fr1_rpy_head200
-    # ALIKED's gradient costs ~6.6 s on one core (XFeat's 0.3 s): PGD-5 on 20 frames, DISK only in paper.yaml;
-    # the universal deltas learned on 10 frames of fr1_xyz (every 14th), 20 steps of 2 frames
+    # ALIKED's gradient costs ~6.6 s on one core (XFeat's 0.3 s): its PGD-5 on 20 frames is most of this job;
+    # DISK and the black-box (ALIKED) universal delta only in paper.yaml; the white-box universal learned on 10
+    # frames of fr1_xyz (every 14th), 20 steps of 2 frames
     parameters: {sequence: fr1_rpy_head200, frames: 20, start: 100, steps: 5, sources: [aliked, xfeat],
-                 targets: [xfeat, aliked, orb], universal_train: fr1_xyz_head150, universal_sources: [xfeat, aliked],
+                 targets: [xfeat, aliked, orb], universal_train: fr1_xyz_head150, universal_sources: [xfeat],
                  universal_targets: [xfeat, orb], universal_frames: 10, universal_stride: 14, universal_steps: 20,
                  universal_batch: 2, query_targets: [xfeat], queries: 20}
   - notebook: 13_blackbox
