@@ -71,7 +71,9 @@ class PlannedRun:
         a = self.attack
         if not a.needs_surrogate:
             return set()
-        skip = {"label", "modality", "depth_sigma", "schedule", "rate", "count", "signal", "window", "detector"}
+        # the surrogate is the key's first part, named as the bank names it (_surrogate_id), not as spelled here
+        skip = {"label", "modality", "depth_sigma", "schedule", "rate", "count", "signal", "window", "detector",
+                "surrogate"}
         if a.method == "fgsm":
             skip.add("eps")  # one sign serves every budget
         # The seed keys an entry only where it draws something (advslam.attacks.pgd: a random start, input
