@@ -370,23 +370,30 @@ def ratio_to_control_figure(summary: pd.DataFrame, gate_ratio: float | None = No
     return fig
 
 
-def defense_figure(summary: pd.DataFrame, title: str = "") -> plt.Figure:
-    """LOST % (mean, 95 % interval over seeds) per defense and attacker, the noise control beside the attacks:
-    notebook 12's figure."""
-    attackers = list(dict.fromkeys(summary["attacker"]))
-    defenses = list(dict.fromkeys(summary["defense"]))
-    fig, ax = plt.subplots(figsize=(max(6.0, 1.4 * len(defenses) + 2), 3.4))
-    width = 0.8 / len(attackers)
-    for k, name in enumerate(attackers):
-        g = summary[summary["attacker"] == name].set_index("defense").reindex(defenses)
-        x = np.arange(len(defenses)) + (k - (len(attackers) - 1) / 2) * width
+def _lost_bars(summary: pd.DataFrame, groups: str, series: list, by: str, width_per_group: float,
+               ncol: int) -> tuple[plt.Figure, plt.Axes]:
+    """Grouped bars of LOST % (mean, 95 % interval over seeds): one group per value of ``groups``, one bar per
+    value of ``by`` in ``series``."""
+    keys = list(dict.fromkeys(summary[groups]))
+    fig, ax = plt.subplots(figsize=(max(6.0, width_per_group * len(keys) + 2), 3.4))
+    width = 0.8 / max(len(series), 1)
+    for k, name in enumerate(series):
+        g = summary[summary[by] == name].set_index(groups).reindex(keys)
+        x = np.arange(len(keys)) + (k - (len(series) - 1) / 2) * width
         err = np.vstack([(g["lost_pct_mean"] - g["lost_pct_ci_low"]).fillna(0).clip(lower=0),
                          (g["lost_pct_ci_high"] - g["lost_pct_mean"]).fillna(0).clip(lower=0)])
         ax.bar(x, g["lost_pct_mean"], width, yerr=err, capsize=2, label=name)
-    ax.set_xticks(np.arange(len(defenses)), defenses)
+    ax.set_xticks(np.arange(len(keys)), keys)
     ax.set_ylabel("LOST frames (%)")
     ax.set_ylim(0, 100)
-    ax.legend(fontsize=7, ncol=min(5, len(attackers)), loc="upper left")
+    ax.legend(fontsize=7, ncol=min(ncol, len(series)), loc="upper left")
+    return fig, ax
+
+
+def defense_figure(summary: pd.DataFrame, title: str = "") -> plt.Figure:
+    """LOST % (mean, 95 % interval over seeds) per defense and attacker, the noise control beside the attacks:
+    notebook 12's figure."""
+    fig, ax = _lost_bars(summary, "defense", list(dict.fromkeys(summary["attacker"])), "attacker", 1.4, 5)
     ax.set_title(title or "defense x attacker", fontsize=9)
     return fig
 
@@ -423,20 +430,8 @@ def universal_figure(summary: pd.DataFrame, title: str = "") -> plt.Figure:
     """Notebook 13's universal perturbations: per target, LOST % (mean, 95 % interval over seeds) of each universal
     delta beside the controls."""
     attacks = [a for a in dict.fromkeys(summary["attack"]) if a != "clean"]
-    targets = list(dict.fromkeys(summary["target"]))
-    fig, ax = plt.subplots(figsize=(max(6.0, 1.6 * len(targets) + 2), 3.4))
-    width = 0.8 / max(len(attacks), 1)
-    for k, name in enumerate(attacks):
-        g = summary[summary["attack"] == name].set_index("target").reindex(targets)
-        x = np.arange(len(targets)) + (k - (len(attacks) - 1) / 2) * width
-        err = np.vstack([(g["lost_pct_mean"] - g["lost_pct_ci_low"]).fillna(0).clip(lower=0),
-                         (g["lost_pct_ci_high"] - g["lost_pct_mean"]).fillna(0).clip(lower=0)])
-        ax.bar(x, g["lost_pct_mean"], width, yerr=err, capsize=2, label=name)
-    ax.set_xticks(np.arange(len(targets)), targets)
+    fig, ax = _lost_bars(summary, "target", attacks, "attack", 1.6, 4)
     ax.set_xlabel("target front end")
-    ax.set_ylabel("LOST frames (%)")
-    ax.set_ylim(0, 100)
-    ax.legend(fontsize=7, ncol=min(4, len(attacks)), loc="upper left")
     ax.set_title(title or "universal perturbations", fontsize=9)
     return fig
 
