@@ -13,7 +13,8 @@ description: >
   and 13 (black boxes: ALIKED's gradient is ~6.6 s on one core, so its PGD runs 5 steps on 20 frames) were added:
   `advslam batch params/offline.yaml --dry-run --workers 2` gives today's estimate for this machine; calibrate it
   on a quiet host (`--calibrate`: a loaded one prices every unit 2-3x high). Measured on a quiet host on
-  2026-12-21 (before 13 and channels-last XFeat): 1.5 h on 2 workers; 13 adds ~1.5 h of notebook time.
+  2026-12-21 (before 13 and channels-last XFeat): 1.5 h on 2 workers; 13 with ALIKED as a source added
+  ~1.5 h of notebook time, so ALIKED's PGD runs only in paper.yaml; reports/README.md gives this file's wall time.
 defaults:
   frames: 150
   features: xfeat
@@ -33,10 +34,12 @@ jobs:
                  defenses: ["jpeg:75", "median:3", "noise:4"], eot: 4}
   - notebook: 13_blackbox
     name: 13_blackbox_fr1_rpy_head200
-    # ALIKED's gradient costs ~6.6 s on one core (XFeat's 0.3 s): its PGD-5 on 20 frames is most of this job;
-    # DISK and the black-box (ALIKED) universal delta only in paper.yaml; the white-box universal learned on 10
-    # frames of fr1_xyz (every 14th), 20 steps of 2 frames
-    parameters: {sequence: fr1_rpy_head200, frames: 20, start: 100, steps: 5, sources: [aliked, xfeat],
+    # ALIKED's gradient costs ~6.6 s on one core (XFeat's 0.3 s): its PGD-5 on 20 frames x 5 seeds alone was
+    # ~55 min of notebook time, so ALIKED and DISK as transfer sources, and the black-box (ALIKED) universal
+    # delta, run only in paper.yaml; here XFeat's PGD is judged by ALIKED and ORB (black boxes) and by XFeat
+    # (the white-box reference). The white-box universal is learned on 10 frames of fr1_xyz (every 14th),
+    # 20 steps of 2 frames
+    parameters: {sequence: fr1_rpy_head200, frames: 20, start: 100, steps: 5, sources: [xfeat],
                  targets: [xfeat, aliked, orb], universal_train: fr1_xyz_head150, universal_sources: [xfeat],
                  universal_targets: [xfeat, orb], universal_frames: 10, universal_stride: 14, universal_steps: 20,
                  universal_batch: 2, query_targets: [xfeat], queries: 20}
