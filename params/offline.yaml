@@ -2,12 +2,12 @@ description: >
   The study's grid, offline, at the size one 180-minute session on 2 cores can regenerate in one batch: the shared
   real heads of TUM fr1_rpy (200 frames, fast rotation) and fr1_xyz (150 frames), every attack beside its
   controls over five seeds, on the study's system class (the `orbslam2` profile). Every notebook of the study
-  runs, but on short clips: the white box vs the transfer ladder, the defenses (JPEG only) and the black boxes on
-  30/30/20 frames of fr1_rpy from frame 100, the break points on its first 20, the margin study from frame 0,
-  the All-frames grid on the first 60 frames of fr1_xyz and the schedule, targeted and depth notebooks on its
-  first 30. params/paper.yaml holds the full grid (every frame, the `vo` and `full` profiles, the other defenses,
-  ALIKED and DISK as transfer sources, the reverse universal delta, the margin study on both sequences): at
-  today's cost that is more than a session (issue 29). Jobs are listed longest first, so that `--workers 2`
+  runs but two, on short clips: the white box vs the transfer ladder and the black boxes on 30 and 20 frames of
+  fr1_rpy from frame 100, the break points on its first 20, the margin study from frame 0, the All-frames grid
+  on the first 60 frames of fr1_xyz and the schedule, targeted and depth notebooks on its first 30.
+  params/paper.yaml holds the full grid (every frame, the `vo` and `full` profiles, the defenses of 12_defenses,
+  the surrogate x front-end matrix of 09_transferability, ALIKED and DISK as transfer sources, the reverse
+  universal delta, the margin study on both sequences): at today's cost that is more than a session (issue 29). Jobs are listed longest first, so that `--workers 2`
   keeps both cores busy to the end; `reports/README.md` (section Batch) gives the wall time and each job's
   minutes, and `advslam batch params/offline.yaml --dry-run --workers 2` the estimate for this machine (calibrate
   it on a quiet host: a loaded one prices every unit 2-3x high).
@@ -38,17 +38,11 @@ jobs:
                  targets: [xfeat, aliked, orb], universal_train: fr1_xyz_head150, universal_sources: [xfeat],
                  universal_targets: [xfeat, orb], universal_frames: 10, universal_stride: 14, universal_steps: 20,
                  universal_batch: 2, query_targets: [xfeat], queries: 20}
-  - notebook: 12_defenses
-    # JPEG (a BPDA white box through it) beside none: two PGD-10 white boxes, 5 seeds; median, bits, blur and
-    # the randomised defense (EOT) in paper.yaml
-    parameters: {sequence: fr1_rpy_head200, frames: 30, start: 100, seeds: [0, 1, 2, 3, 4], defenses: ["jpeg:75"]}
   - notebook: 14_margin
     name: 14_margin_fr1_rpy_head200
     # 8 settings x 5 seeds x (clean, FGSM, noise) from the map's first frame: SLAM runs only, the FGSM's signs
     # shared by all
     parameters: {sequence: fr1_rpy_head200, frames: 30, starts: [0]}
-  - notebook: 09_transferability
-    parameters: {sequence: fr1_xyz_head150, frames: 10}
   - notebook: 07_targeted
     # PGD costs `steps` gradients a frame per eps and label seed: one budget, 5 steps, surrogate at 224 px
     parameters: {sequence: fr1_xyz_head150, eps_list: [0.3], steps: 5, resolution: resize}
