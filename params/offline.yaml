@@ -58,6 +58,6 @@ jobs:
   - notebook: 00_quickstart
     parameters: {sequence: synthetic, frames: 120}
   - notebook: 06_features
-    parameters: {sequence: fr1_xyz_head150, frame_index: 30}
+    parameters: {sequence: fr1_xyz_head150, frames: 150, frame_index: 30}
   - notebook: 01_perturbations
     parameters: {sequence: fr1_xyz_head150, eps_list: [0.05, 0.15]}
